@@ -61,6 +61,22 @@ class SolverConfig:
     area_min: float | None = param(
         None, "m^2", "Elements are not split below this area. Default: (scene diagonal/256)^2.",
         minimum=0.0)
+    e_max: float | None = param(
+        None, "m", "Convolution links: largest accepted error of the penumbra width their masks "
+        "draw (seed E_max); more sub-blockers are used until it is met. Default: scene "
+        "diagonal / 50.", minimum=0.0)
+    a_min: float | None = param(
+        None, "m^2", "Smallest receiver of a convolution link (seed A_min). Default: "
+        "(scene diagonal / 10)^2.", minimum=0.0)
+    t_max: float = param(
+        0.05, "s", "Largest predicted FFT time C (2 + 2N) n^2 log2(n)^2 of one convolution link "
+        "(seed t_max); C is measured once per machine.", minimum=0.0)
+    max_sub_blockers: int = param(
+        8, "", "Most sub-blockers (slabs with their own plane) of one convolution link.",
+        minimum=1, maximum=64)
+    no_convolution: bool = param(
+        False, "", "Plain hierarchical radiosity: shadows only from refined standard links "
+        "(the seed's Fig. 14 comparison).")
     tolerance: float = param(
         1e-4, "", "Iterations stop when the largest change of any element's radiosity, relative "
         "to display white, is below this.", minimum=0.0)

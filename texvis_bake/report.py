@@ -64,16 +64,33 @@ def build_report(*, job, scene, prepared, solution, times: dict, output: str) ->
             "seconds_iterate": solution.stats.seconds_iterate,
             "refinement": rs,
         },
-        "effects": {
-            "convolution_links": 0,
-            "why_not": "convolution links are not implemented yet: shadows come from refined "
-                       "standard links only",
-            "refinement_stopped_at_area_min": rs.forced,
-        },
+        "effects": _effects(solution),
         "memory": {"peak_rss_mib": peak_memory_mb(),
                    "node_table_mib": prepared.hierarchy.nodes.nbytes() / 2 ** 20},
         "notes": scene.notes,
     })
+
+
+def _effects(solution) -> dict:
+    """What the solver chose to simulate, and why not elsewhere (convolution links)."""
+    rs = solution.refine_stats
+    out = {"refinement_stopped_at_area_min": rs.forced,
+           "smooth_shadow_stops": rs.smooth_shadow_stops}
+    if solution.decide_stats is None:
+        out["convolution"] = {"links": 0, "why_not": "disabled (--no-convolution): shadows come "
+                              "from refined standard links only"}
+        return out
+    tex = solution.textures.summary()
+    ds = solution.decide_stats
+    conv = {**tex, "candidates": ds.candidates, "refused": ds.refused,
+            "seconds_rest_of_solve": max(solution.stats.seconds_total - tex.get("seconds_images", 0.0)
+                                         - tex.get("seconds_fft", 0.0), 0.0)}
+    if tex["links"] == 0:
+        top = max(ds.refused.items(), key=lambda kv: kv[1]) if ds.candidates else None
+        conv["why_not"] = ("no transfer was a candidate (no element pair with partial visibility)"
+                           if not ds.candidates else f"every candidate was refused; most often: {top[0]}")
+    out["convolution"] = conv
+    return out
 
 
 def write_report(path: str | Path, report: dict, overwrite: bool = False) -> None:

@@ -120,14 +120,16 @@ def gather(recv, emit, transfer, shape, emit_w, b_node, split_elem, first_child,
 
 @njit(cache=True)
 def push_pull(order, parent, kind, nverts, normal, child_index, is_leaf, area, sample_w, rho,
-              exitance, irr, irr_dir, dirs, push, b_out, b_samples, b_max, b_min, irr_total,
+              exitance, irr, irr_dir, tex_irr, dirs, push, b_out, b_samples, b_max, b_min, irr_total,
               dir_total):
     """One push/pull sweep. ``order``: node ids sorted by depth (parents first);
     ``child_index``: which child of its parent each node is (0..3 for elements).
 
     Writes node radiosity ``b_out`` (n,3), leaf sample radiosity ``b_samples`` (n,4,3), leaf
     range ``b_max``/``b_min`` (n,) and ``irr_total`` (n,4,3), the irradiance field reaching each
-    node from itself and its ancestors. Returns the largest change of any leaf's radiosity.
+    node from itself and its ancestors. ``tex_irr`` (n,3): mean irradiance a leaf receives through
+    radiosity textures (convolution links); it adds to the leaf's mean, not to its smooth field.
+    Returns the largest change of any leaf's radiosity.
     """
     n = order.shape[0]
     for ii in range(n):
@@ -184,6 +186,7 @@ def push_pull(order, parent, kind, nverts, normal, child_index, is_leaf, area, s
                     v = exitance[i, c] + rho[i, c] * irr_total[i, k, c]
                     b_samples[i, k, c] = max(v, 0.0)
                     mean += sample_w[i, k] * v
+                mean += rho[i, c] * tex_irr[i, c]
                 d = abs(mean - b_out[i, c])
                 if d > change:
                     change = d

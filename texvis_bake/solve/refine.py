@@ -7,11 +7,16 @@ and pairs to subdivide, and the children pairs form the next frontier. Accept ru
 1. the receiver cannot reflect (rho = 0) or no transfer is possible (culled): dropped;
 2. the emitter is dark: stored *deferred* (no rays yet), re-examined after the next solve;
 3. the largest possible transfer rho_R * B_S * F_hi is below ``eps``: accepted;
-4. the error bound rho_R * (B_S G + F_hi (B_S^max - B_S^min)) is at most ``eps_max``, with
+4. (convolution enabled) an element receiver of an element source or distant light, not proven
+   visible: :class:`.convolution.decide.Decider` may make it a *convolution link* (kept apart,
+   in ``plans``); where the shadow was found smooth, its gradient g stops subdividing a
+   receiver whose diameter T already has T g / 4 <= eps_max / display white (smooth shading
+   then represents the penumbra within eps_max; visibility re-sampled with 16 rays);
+5. the error bound rho_R * (B_S G + F_hi (B_S^max - B_S^min)) is at most ``eps_max``, with
    G = F_dev (how far the receiver's interpolated field can be off) when visibility is proven
    (shaft culling) and G = F_hi otherwise (any part may be lit or not): accepted; if all its rays
    were blocked, even after trying all 16 pairings of the end samples, dropped;
-5. otherwise a side is subdivided: the receiver when it is the larger or, for a proven-visible
+6. otherwise a side is subdivided: the receiver when it is the larger or, for a proven-visible
    element pair, when its field is the problem (the exact form factor already integrates the
    emitter); else the emitter. If neither side can be split (elements below ``area_min``) the
    link is accepted and counted as *forced*.
@@ -31,6 +36,9 @@ from .links import (VIS_DEFERRED, VIS_FULL, VIS_NONE, VIS_PARTIAL, blocker_candi
                     fine_means, geometric_terms, visibility)
 
 BATCH = 200_000
+# Hint flag: an ancestor pair was a convolution candidate and was refused; children are not
+# re-tested (they are smaller, their shadows no sharper: the seed's top-down order).
+NO_CONV = 8
 MAX_DEPTH = 30
 
 
@@ -84,6 +92,7 @@ class RefineStats:
     split_receiver: int = 0
     split_emitter: int = 0
     proven_visible: int = 0
+    smooth_shadow_stops: int = 0
 
 
 @dataclass
@@ -97,13 +106,16 @@ class Thresholds:
 class Refiner:
     """Holds the per-solve context: hierarchy, rays, current radiosities."""
 
-    def __init__(self, h: Hierarchy, rays: RayScene, dirl: Directional, thr: Thresholds):
+    def __init__(self, h: Hierarchy, rays: RayScene, dirl: Directional, thr: Thresholds,
+                 decider=None):
         self.h = h
         self.rays = rays
         self.dirl = dirl
         self.thr = thr
         self.stats = RefineStats()
         self.progress = None
+        self.decider = decider
+        self.plans: list = []
 
     # -- current radiosity used by the oracle (max channel), set by the solver before each pass
     def set_radiosity(self, b_node: np.ndarray, b_max: np.ndarray, b_min: np.ndarray) -> None:
@@ -226,6 +238,8 @@ class Refiner:
         # Full visibility is only ever *proven* (shaft culling finds no blocker candidate); it
         # then holds for all children, which skip both tests. Sampled rays that all get through
         # still leave the link partial: a coarse link must not hide a shadow its rays missed.
+        no_conv = (hint & NO_CONV) != 0
+        hint = hint & ~NO_CONV
         full_known = need_v & (hint == VIS_FULL)
         # Shafts between clusters (large, mixed regions) are practically never empty in real
         # scenes: only element pairs (and directional light on elements) are tested.
@@ -263,11 +277,25 @@ class Refiner:
             cand = Links(r, e, f.astype(np.float32), f_dev.astype(np.float32), f_hi.astype(np.float32),
                      v.astype(np.float32), vis, ew, shape, no_bins, no_w)
             st.rays_links += int(recheck.sum())
+        conv = np.zeros(len(r), dtype=bool)
+        stop = np.zeros(len(r), dtype=bool)
+        if self.decider is not None:
+            conv, stop, tried = self._convolution(r, e, f_hi, b, rho, need_v & ~full_known & ~no_conv,
+                                                  low, err)
+            no_conv |= tried
+            if np.any(stop) and thr.n_rays < 16:
+                vv, vs, ww = visibility(self.h, self.rays, r[stop], e[stop], self.dirl, 16,
+                                        self.emission())
+                vs = np.where(vs == VIS_FULL, VIS_PARTIAL, vs).astype(np.int8)
+                v[stop], vis[stop], ew[stop] = vv, vs, ww
+                cand.v[stop], cand.vis[stop], cand.ew[stop] = vv, vs, ww
+                st.rays_links += int(stop.sum())
+            st.smooth_shadow_stops += int(stop.sum())
         occluded = vis == VIS_NONE
-        good = need_v & ((err <= thr.eps_max) | low)
+        good = need_v & ((err <= thr.eps_max) | low | stop) & ~conv
         st.dropped_occluded += int((good & occluded).sum())
         accept = dark | (good & ~occluded)
-        split = need_v & ~good
+        split = need_v & ~good & ~conv
         st.deferred += int(dark.sum())
         # Choose the side to split.
         sr_ok = self.splittable(r)
@@ -300,14 +328,43 @@ class Refiner:
         # Children pairs; the visibility state carries down (full stays full).
         kids_r, kids_e, kids_h = [cr], [ce], [ch]
         if np.any(do_r):
-            a, b2, hh = self._split(r[do_r], e[do_r], vis[do_r], receiver=True)
+            a, b2, hh = self._split(r[do_r], e[do_r], vis[do_r], no_conv[do_r], receiver=True)
             kids_r.append(a), kids_e.append(b2), kids_h.append(hh)
             st.split_receiver += int(do_r.sum())
         if np.any(do_e):
-            a, b2, hh = self._split(r[do_e], e[do_e], vis[do_e], receiver=False)
+            a, b2, hh = self._split(r[do_e], e[do_e], vis[do_e], no_conv[do_e], receiver=False)
             kids_r.append(a), kids_e.append(b2), kids_h.append(hh)
             st.split_emitter += int(do_e.sum())
         return accepted, (np.concatenate(kids_r), np.concatenate(kids_e), np.concatenate(kids_h))
+
+    def _convolution(self, r, e, f_hi, b, rho, not_proven, low, err):
+        """(convolution accepted (L,), smooth-shadow stop (L,)) for the pairs of one batch."""
+        from .convolution.decide import R_ENERGY
+
+        nd = self.h.nodes
+        thr = self.thr
+        elem_r = nd.kind[r] != CLUSTER
+        elem_e = e < 0
+        elem_e[~elem_e] = nd.kind[e[~elem_e]] != CLUSTER
+        shape_ok = elem_r & elem_e & not_proven
+        tried = shape_ok.copy()
+        n_low = int((shape_ok & low).sum())
+        self.decider.stats.candidates += n_low
+        self.decider.refuse(R_ENERGY, n_low)
+        cand = np.nonzero(shape_ok & ~low)[0]
+        conv = np.zeros(len(r), dtype=bool)
+        stop = np.zeros(len(r), dtype=bool)
+        if len(cand) == 0:
+            return conv, stop, tried
+        would_split = err[cand] > thr.eps_max
+        acc, plans, g, diam = self.decider.decide(r[cand], e[cand], f_hi[cand], b[cand], rho[cand],
+                                                  would_split)
+        self.plans.extend(plans)
+        conv[cand] = acc
+        white = self.decider.p.display_white
+        stop[cand] = (~acc & would_split & (g > 0) & np.isfinite(g) & (diam > 0)
+                      & (0.25 * diam * g <= thr.eps_max / white))
+        return conv, stop, tried
 
     def _ensure_children(self, nodes: np.ndarray) -> None:
         nd = self.h.nodes
@@ -327,7 +384,7 @@ class Refiner:
             self.emit_sample_n = np.concatenate([self.emit_sample_n, nd.sample_n[new]])
             self.emit_sample_a = np.concatenate([self.emit_sample_a, nd.sample_w[new] * nd.area[new, None]])
 
-    def _split(self, r, e, vis, receiver: bool):
+    def _split(self, r, e, vis, no_conv, receiver: bool):
         nd = self.h.nodes
         side = r if receiver else e
         self._ensure_children(side)
@@ -338,6 +395,7 @@ class Refiner:
         kids = fc[rep] + offs
         # A proof of full visibility carries down; sampled visibility is re-tested.
         hint = np.where(vis[rep] == VIS_FULL, VIS_FULL, VIS_PARTIAL).astype(np.int8)
+        hint[no_conv[rep]] |= NO_CONV
         if receiver:
             return kids, e[rep], hint
         return r[rep], kids, hint

@@ -32,6 +32,8 @@ class Solution:
     params: object
     stats: object
     refine_stats: object
+    textures: object = None         # ConvTextures: radiosity textures of convolution links
+    decide_stats: object = None     # DecideStats: convolution candidates and refusals
     _corner: np.ndarray | None = field(default=None, repr=False)
 
     @property
@@ -87,6 +89,17 @@ class Solution:
         node, param = self.locate(face_ids, barycentrics, back)
         if not smooth:
             return self.b[node].copy()
+        out = self._smooth(node, param)
+        if self.textures is not None and len(self.textures):
+            tri = np.asarray(face_ids, dtype=np.int64)
+            bary = np.asarray(barycentrics, dtype=np.float64).reshape(-1, 3)
+            world = np.einsum("ij,ijk->ik", bary, self._tri_vertices(tri))
+            out = out + self.textures.radiosity(node, world, self.hierarchy, self.prepared.directional,
+                                                self.b)
+        return out
+
+    def _smooth(self, node: np.ndarray, param: np.ndarray) -> np.ndarray:
+        """The uniform (standard-link) part, smooth-shaded from the leaves' corner values."""
         cv = self.corner_values()[node]                    # (k,4,3)
         nv = self.hierarchy.nodes.nverts[node]
         u, w = param[:, 0:1], param[:, 1:2]
@@ -162,6 +175,6 @@ class Solution:
                 "cluster_from_cluster": int((r_c & e_c).sum()),
                 "from_directional": int(d.sum()),
                 "deferred_dark": int((lk.vis == -1).sum()),
-                "convolution": 0,
+                "convolution": len(self.textures) if self.textures is not None else 0,
             },
         }

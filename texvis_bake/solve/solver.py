@@ -21,6 +21,8 @@ from .gather import PUSH, gather, push_pull
 from ..prepare.lights import Directional
 from .links import VIS_DEFERRED, VIS_PARTIAL
 from .refine import Links, Refiner, Thresholds
+from .convolution.decide import ConvParams, Decider
+from .convolution.textures import ConvTextures
 from .solution import Solution
 
 
@@ -32,6 +34,10 @@ class ResolvedParameters:
     eps_max_w_m2: float
     eps_w_m2: float
     area_min_m2: float
+    e_max_m: float
+    a_min_m2: float
+    t_max_s: float
+    convolution: bool
     tolerance: float
     display_white_source: str
 
@@ -51,6 +57,9 @@ def resolve_parameters(prepared: Prepared, cfg: SolverConfig) -> ResolvedParamet
         eps_max_w_m2=float(cfg.eps_max) if cfg.eps_max is not None else 0.05 * white,
         eps_w_m2=float(cfg.eps) if cfg.eps is not None else 5e-4 * white,
         area_min_m2=float(cfg.area_min) if cfg.area_min is not None else (diag / 256.0) ** 2,
+        e_max_m=float(cfg.e_max) if cfg.e_max is not None else diag / 50.0,
+        a_min_m2=float(cfg.a_min) if cfg.a_min is not None else (diag / 10.0) ** 2,
+        t_max_s=float(cfg.t_max), convolution=not cfg.no_convolution,
         tolerance=cfg.tolerance, display_white_source=src)
 
 
@@ -61,6 +70,7 @@ class SolveStats:
     residual_rel: float = 0.0
     seconds_refine: float = 0.0
     seconds_iterate: float = 0.0
+    seconds_convolution: float = 0.0
     rays: int = 0
     seconds_total: float = 0.0
 
@@ -98,7 +108,8 @@ class _State:
             self.b_samples[ids] = self.b[par][:, None, :]
 
 
-def _iterate(state: _State, links: Links, dirl: Directional, tol_abs: float, max_iter: int) -> tuple[int, float]:
+def _iterate(state: _State, links: Links, dirl: Directional, tol_abs: float, max_iter: int,
+             textures: ConvTextures | None = None) -> tuple[int, float]:
     nd = state.h.nodes
     n = nd.n
     order = np.argsort(nd.depth[:n], kind="stable").astype(np.int64)
@@ -118,9 +129,10 @@ def _iterate(state: _State, links: Links, dirl: Directional, tol_abs: float, max
                               split_elem, nd.first_child[:n], e_dir, nd.kind[:n], links.bins,
                               links.bin_w,
                               len(DIRS), n, n_cl)
+        tex = textures.leaf_irradiance(state.b, dirl, n) if textures else np.zeros((n, 3))
         change = push_pull(order, par, nd.kind[:n], nd.nverts[:n], nd.normal[:n], child_index, is_leaf,
                            nd.area[:n], nd.sample_w[:n], nd.rho[:n], nd.exitance[:n], irr, irr_dir,
-                           DIRS, PUSH, state.b, state.b_samples, state.b_max, state.b_min,
+                           tex, DIRS, PUSH, state.b, state.b_samples, state.b_max, state.b_min,
                            irr_total, dir_total)
         it += 1
         if change <= tol_abs:
@@ -135,7 +147,13 @@ def solve(prepared: Prepared, cfg: SolverConfig, progress=None) -> Solution:
     params = resolve_parameters(prepared, cfg)
     dirl = prepared.directional
     thr = Thresholds(params.eps_max_w_m2, params.eps_w_m2, params.area_min_m2, cfg.shadow_rays)
-    refiner = Refiner(h, prepared.rays, dirl, thr)
+    decider = None
+    if params.convolution:
+        decider = Decider(h, dirl, ConvParams(params.e_max_m, params.a_min_m2, params.t_max_s,
+                                              cfg.max_sub_blockers, params.display_white_w_m2,
+                                              min(1.0, 4.0 * params.eps_max_w_m2 / params.display_white_w_m2)))
+    textures = ConvTextures()
+    refiner = Refiner(h, prepared.rays, dirl, thr, decider)
     stats = SolveStats()
     state = _State(prepared)
     links = Links()
@@ -157,12 +175,21 @@ def solve(prepared: Prepared, cfg: SolverConfig, progress=None) -> Solution:
         state.grow()
         stats.seconds_refine += time.perf_counter() - t0
         t0 = time.perf_counter()
+        if refiner.plans:
+            if progress:
+                progress(f"pass {p + 1}: {len(refiner.plans)} convolution links")
+            textures.add(refiner.plans, h, decider.source_of, state.b)
+            refiner.plans = []
+        textures.rebuild_leaves(h, dirl)
+        stats.seconds_convolution += time.perf_counter() - t0
+        t0 = time.perf_counter()
         if progress:
             progress(f"pass {p + 1}: solving {len(links):,} links on {h.nodes.n:,} nodes")
         # Intermediate passes only steer the next refinement, which a 10x looser tolerance does
         # as well; the last pass (or the one after which nothing needs refining) converges fully.
         last = p + 1 == cfg.refine_passes
-        its, change = _iterate(state, links, dirl, tol_abs if last else 10 * tol_abs, cfg.max_iterations)
+        its, change = _iterate(state, links, dirl, tol_abs if last else 10 * tol_abs, cfg.max_iterations,
+                              textures)
         stats.iterations.append(its)
         stats.seconds_iterate += time.perf_counter() - t0
         stats.passes = p + 1
@@ -177,7 +204,7 @@ def solve(prepared: Prepared, cfg: SolverConfig, progress=None) -> Solution:
         grown = (links.vis != VIS_DEFERRED) & (err > thr.eps_max) & can
         redo = relit | grown
         if not np.any(redo):
-            its, change = _iterate(state, links, dirl, tol_abs, cfg.max_iterations)
+            its, change = _iterate(state, links, dirl, tol_abs, cfg.max_iterations, textures)
             stats.iterations.append(its)
             break
         fr, fe = links.recv[redo], links.emit[redo]
@@ -186,7 +213,7 @@ def solve(prepared: Prepared, cfg: SolverConfig, progress=None) -> Solution:
     # Residual: one more sweep measures how far the answer is from a fixed point.
     state.grow()
     b_before = state.b.copy()
-    _iterate(state, links, dirl, np.inf, 1)
+    _iterate(state, links, dirl, np.inf, 1, textures)
     nd = h.nodes
     leaf = nd.n_children[: nd.n] == 0
     resid = float(np.abs(state.b[leaf] - b_before[leaf]).max()) if np.any(leaf) else 0.0
@@ -194,4 +221,5 @@ def solve(prepared: Prepared, cfg: SolverConfig, progress=None) -> Solution:
     stats.rays = prepared.rays.rays_cast - rays_before
     stats.seconds_total = time.perf_counter() - t_start
     return Solution(prepared=prepared, links=links, b=state.b, b_samples=state.b_samples,
-                    params=params, stats=stats, refine_stats=refiner.stats)
+                    params=params, stats=stats, refine_stats=refiner.stats,
+                    textures=textures, decide_stats=decider.stats if decider else None)

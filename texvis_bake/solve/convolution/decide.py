@@ -1,0 +1,297 @@
+"""Deciding, link by link, whether a transfer becomes a convolution link (seed §6.1-6.4,
+DESIGN.md §4.2), and with which texture resolution and sub-blockers.
+
+For a (receiver element R, source element or distant light S) pair whose energy is above ``eps``
+and whose visibility is not proven full, in this order:
+
+1. R's area must be at least ``A_min`` ("receiver small");
+2. ``SelectBlockers`` must find blockers ("no blockers");
+3. the shadow must be sharp enough to matter: with B_max = rho_R B_S F_max / display white and
+   P_min the penumbra lower bound, g = B_max / P_min and T g >= 1, T = R's diameter
+   ("shadow smooth");
+4. resolution n = smallest power of two >= T g / step, at least 16, at most 512 and at most
+   2 T / E_max texels across R (a blocker touching R gives P_min = 0: the clamp keeps it finite).
+   The seed uses step = 1 (display white per texel); that leaves 17 % of white error at the edge
+   of an umbra (measured on samples/occluder_floor.usda), so the solver passes
+   step = 4 eps_max / display white: the rule that also stops standard refinement (below), so
+   texels and elements obey the same error bound;
+5. sub-blockers: the blocker surfaces, clipped to the space between R and S, are cut into slabs
+   across the main direction, each drawn with its own plane; the number of slabs grows until the
+   largest penumbra-width error (over the slab's and the receiver's depth ranges) is at most
+   ``E_max``, with at most ``max_sub_blockers`` non-empty slabs ("penumbra error over E_max").
+   Unlike the seed, which only splits clusters, slabs also cut surfaces: a wall standing on the
+   floor gets the penumbra that grows along its height;
+6. predicted time C (2 + 2N) n^2 log2(n)^2 <= ``t_max`` ("over t_max").
+
+Pairs failing 3 keep their gradient g: the refiner uses it to stop subdividing a receiver whose
+elements are already small enough for the smooth shadow (seed §6.3).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ...prepare.hierarchy import CLUSTER, Hierarchy
+from ...prepare.lights import Directional
+from .blockers import clip_triangles, select_blockers, shaft_patches
+from .cost import fft_cost_constant, predicted_seconds
+from .mask import Source, make_frame
+
+REASONS = ("energy below eps", "receiver small", "no blockers", "shadow smooth",
+           "penumbra error over E_max", "over t_max")
+R_ENERGY, R_SMALL, R_NONE, R_SMOOTH, R_PENUMBRA, R_TIME = range(6)
+N_MIN, N_MAX = 16, 512
+
+
+@dataclass
+class ConvParams:
+    e_max_m: float
+    a_min_m2: float
+    t_max_s: float
+    max_sub_blockers: int
+    display_white: float
+    texel_step: float = 1.0     # largest change of illumination (display white) per texel
+
+
+@dataclass
+class Plan:
+    """An accepted convolution link before its mask is computed."""
+
+    recv: int
+    emit: int
+    n: int
+    sub_blockers: list          # (m,3,3) world triangles per slab
+    penumbra_error_m: float
+    predicted_s: float
+
+
+@dataclass
+class DecideStats:
+    candidates: int = 0
+    accepted: int = 0
+    refused: dict = field(default_factory=lambda: {r: 0 for r in REASONS})
+
+
+class Decider:
+    def __init__(self, h: Hierarchy, dirl: Directional, params: ConvParams):
+        self.h = h
+        self.dirl = dirl
+        self.p = params
+        self.c_fft = fft_cost_constant()
+        self.stats = DecideStats()
+
+    def refuse(self, reason: int, count: int) -> None:
+        self.stats.refused[REASONS[reason]] += int(count)
+
+    def gradient(self, r: np.ndarray, e: np.ndarray, f_hi: np.ndarray, b_src: np.ndarray,
+                 rho: np.ndarray):
+        """(g (L,) display white per m, diameter T (L,) m, blocker nodes, their counts)."""
+        h = self.h
+        nd = h.nodes
+        n = nd.n
+        dirs = self.dirl.direction if len(self.dirl) else np.zeros((1, 3))
+        half = self.dirl.half_angle if len(self.dirl) else np.zeros(1)
+        nodes, count, pmin = select_blockers(
+            np.ascontiguousarray(r, np.int64), np.ascontiguousarray(e, np.int64), nd.kind[:n], nd.lo[:n],
+            nd.hi[:n], nd.normal[:n], nd.centre[:n], nd.verts[:n], nd.nverts[:n], nd.area[:n], nd.first_child[:n],
+            nd.n_children[:n], nd.patch_lo[:n], nd.patch_hi[:n], h.root, dirs, half,
+            2.0 * h.diagonal_m, 1e-7 * h.diagonal_m)
+        b_max = rho * b_src * f_hi / self.p.display_white
+        with np.errstate(divide="ignore", invalid="ignore"):
+            g = np.where(pmin > 0, b_max / pmin, np.inf)
+        g = np.where(b_max > 0, g, 0.0)
+        v = nd.verts[r]
+        diam = np.zeros(len(r))
+        for a in range(4):
+            for b in range(a + 1, 4):
+                diam = np.maximum(diam, np.linalg.norm(v[:, a] - v[:, b], axis=1))
+        return g, diam, nodes, count
+
+    def decide(self, r: np.ndarray, e: np.ndarray, f_hi: np.ndarray, b_src: np.ndarray,
+               rho: np.ndarray, want_g: np.ndarray):
+        """(accepted mask (L,), plans for the accepted, g (L,), diameter (L,)); g is computed for
+        receivers of at least A_min and where ``want_g`` (else 0)."""
+        nd = self.h.nodes
+        L = len(r)
+        self.stats.candidates += L
+        accept = np.zeros(L, dtype=bool)
+        g = np.zeros(L)
+        diam = np.zeros(L)
+        plans: list[Plan] = []
+        if L == 0:
+            return accept, plans, g, diam
+        big_all = nd.area[r] >= self.p.a_min_m2
+        self.refuse(R_SMALL, int((~big_all).sum()))
+        idx = np.nonzero(big_all | want_g)[0]
+        if len(idx) == 0:
+            return accept, plans, g, diam
+        gi, di, nodes, count = self.gradient(r[idx], e[idx], f_hi[idx], b_src[idx], rho[idx])
+        g[idx], diam[idx] = gi, di
+        big = big_all[idx]
+        gi, di, count = gi.copy(), di.copy(), np.where(big, count, -2)
+        none = count == 0
+        self.refuse(R_NONE, int(none.sum()))
+        smooth = ~none & (count >= -1) & (di * gi < 1.0)
+        self.refuse(R_SMOOTH, int(smooth.sum()))
+        go = np.nonzero(~none & ~smooth & (count > 0))[0]
+        self.refuse(R_NONE, int((count == -1).sum()))  # too many to list: treated as unknown
+        for j in go:
+            li = idx[j]
+            tg = di[j] * gi[j] / self.p.texel_step
+            n = N_MIN if not np.isfinite(tg) else int(2 ** np.ceil(np.log2(max(tg, 1.0))))
+            cap = 2.0 * di[j] / max(self.p.e_max_m, 1e-12)
+            cap_n = int(2 ** np.floor(np.log2(max(cap, 1.0))))
+            if not np.isfinite(tg):
+                n = N_MAX
+            n = int(np.clip(min(n, cap_n), N_MIN, N_MAX))
+            plan, reason = self._plan(int(r[li]), int(e[li]), nodes[j, :count[j]], n)
+            if plan is None:
+                self.refuse(reason, 1)
+                continue
+            accept[li] = True
+            plans.append(plan)
+        self.stats.accepted += len(plans)
+        return accept, plans, g, diam
+
+    # ------------------------------------------------------------------ sub-blockers
+    def source_of(self, e: int) -> Source:
+        nd = self.h.nodes
+        if e < 0:
+            j = -e - 1
+            return Source(direction=self.dirl.direction[j], half_angle=float(self.dirl.half_angle[j]))
+        return Source(polys=nd.verts[e][None], nverts=nd.nverts[e:e + 1], values=np.ones(1),
+                      centre=nd.centre[e], normal=nd.normal[e])
+
+    def blocker_triangles(self, r: int, e: int, nodes: np.ndarray) -> np.ndarray:
+        """World triangles (m,3,3) of the blockers, clipped to lie in front of both ends."""
+        h = self.h
+        nd = h.nodes
+        n = nd.n
+        dirs = self.dirl.direction if len(self.dirl) else np.zeros((1, 3))
+        pn = shaft_patches(r, e, np.ascontiguousarray(nodes, np.int64), nd.kind[:n], nd.lo[:n], nd.hi[:n],
+                           nd.normal[:n], nd.centre[:n], nd.first_child[:n], nd.n_children[:n],
+                           nd.patch_lo[:n], nd.patch_hi[:n], dirs, 2.0 * h.diagonal_m, 1e-7 * h.diagonal_m)
+        if len(pn) == 0:
+            return np.zeros((0, 3, 3))
+        v = nd.verts[pn]
+        quad = nd.nverts[pn] == 4
+        tris = np.concatenate([v[:, [0, 1, 2]], v[quad][:, [0, 2, 3]]])
+        tol = 1e-6 * h.diagonal_m
+        planes = [np.append(nd.normal[r], nd.normal[r] @ nd.centre[r] + tol)]
+        if e >= 0:
+            planes.append(np.append(nd.normal[e], nd.normal[e] @ nd.centre[e] + tol))
+        return clip_triangles(np.ascontiguousarray(tris), np.array(planes))
+
+    def _plan(self, r: int, e: int, nodes: np.ndarray, n: int):
+        nd = self.h.nodes
+        tris = self.blocker_triangles(r, e, nodes)
+        if len(tris) == 0:
+            return None, R_NONE
+        src = self.source_of(e)
+        frame = make_frame(src, nd.verts[r], int(nd.nverts[r]))
+        tris = _in_shaft(frame, src, nd.verts[r, : nd.nverts[r]], tris)
+        if len(tris) == 0:
+            return None, R_NONE
+        depth = frame.local(tris.reshape(-1, 3))[:, 2].reshape(-1, 3)
+        t_lo, t_hi = depth.min(axis=1), depth.max(axis=1)
+        hr = frame.local(nd.verts[r, : nd.nverts[r]])[:, 2]
+        if src.distant:
+            s = 2.0 * np.tan(src.half_angle)
+            w = lambda hb, hr_: s * np.maximum(hr_ - hb, 0.0)  # noqa: E731
+            to_u, from_u = (lambda x: x), (lambda u: u)
+        else:
+            from .mask import source_extent
+            s_lo, s_hi = source_extent(frame, src)
+            s = float((s_hi - s_lo).max())
+            floor = 1e-3 * frame.h_r
+            t_lo, t_hi = np.maximum(t_lo, floor), np.maximum(t_hi, floor)
+            w = lambda hb, hr_: s * np.maximum(hr_ - hb, 0.0) / np.maximum(hb, floor)  # noqa: E731
+            to_u, from_u = (lambda x: 1.0 / x), (lambda u: 1.0 / u)
+        hr_lo, hr_hi = float(hr.min()), float(hr.max())
+        hr_mid = 0.5 * (hr_lo + hr_hi)
+        b_lo, b_hi = float(t_lo.min()), float(t_hi.max())
+        best = None
+        for n_slabs in range(1, 4 * self.p.max_sub_blockers + 1):
+            edges = from_u(np.linspace(to_u(b_lo), to_u(b_hi), n_slabs + 1))
+            edges = np.sort(edges)
+            err, ranges = 0.0, []
+            for k in range(n_slabs):
+                z0, z1 = edges[k], edges[k + 1]
+                inside = (t_hi >= z0) & (t_lo <= z1)
+                if not np.any(inside):
+                    continue
+                c0, c1 = max(z0, t_lo[inside].min()), min(z1, t_hi[inside].max())
+                mid = 0.5 * (c0 + c1)
+                wbar = w(mid, hr_mid)
+                err = max(err, abs(w(c0, hr_hi) - wbar), abs(w(c1, hr_lo) - wbar),
+                          abs(w(c0, hr_lo) - wbar), abs(w(c1, hr_hi) - wbar))
+                ranges.append((z0, z1))
+            if len(ranges) > self.p.max_sub_blockers:
+                break
+            best = (err, edges, ranges)
+            if err <= self.p.e_max_m:
+                break
+        if best is None or best[0] > self.p.e_max_m:
+            return None, R_PENUMBRA
+        err, edges, ranges = best
+        pred = float(predicted_seconds(self.c_fft, n, len(ranges)))
+        if pred > self.p.t_max_s:
+            return None, R_TIME
+        d = frame.axes[2]
+        subs = []
+        for z0, z1 in ranges:
+            planes = np.array([np.append(d, d @ frame.origin + z0), np.append(-d, -(d @ frame.origin + z1))])
+            part = clip_triangles(np.ascontiguousarray(tris), planes)
+            if len(part):
+                subs.append(part)
+        return Plan(r, e, n, subs, float(err), pred), None
+
+
+def _in_shaft(frame, src: Source, recv: np.ndarray, tris: np.ndarray) -> np.ndarray:
+    """The blocker triangles clipped to the shaft: the convex hull of the receiver and the
+    source polygons (a distant light: the receiver swept toward it, widened by its cone), so
+    that surfaces beside the shaft (walls meeting the receiver's edge) do not count as blockers.
+    Slivers of zero area are dropped."""
+    planes = []
+    if src.distant:
+        d = np.asarray(src.direction, float)
+        d = d / np.linalg.norm(d)
+        widen = np.tan(src.half_angle) * 2.0 * float(np.ptp(frame.local(tris.reshape(-1, 3))[:, 2]) + 1e-9)
+        c = recv.mean(axis=0)
+        for i in range(len(recv)):
+            a, b = recv[i], recv[(i + 1) % len(recv)]
+            nrm = np.cross(b - a, d)
+            ln = np.linalg.norm(nrm)
+            if ln <= 0:
+                continue
+            nrm /= ln
+            if (c - a) @ nrm < 0:
+                nrm = -nrm
+            planes.append(np.append(nrm, nrm @ a - widen))
+    else:
+        pts_s = src.polys[0, : src.nverts[0]]
+        allp = np.concatenate([recv, pts_s])
+        size = float(np.ptp(allp, axis=0).max())
+        for poly, other in ((recv, pts_s), (pts_s, recv)):
+            for i in range(len(poly)):
+                a, b = poly[i], poly[(i + 1) % len(poly)]
+                for q in other:
+                    nrm = np.cross(b - a, q - a)
+                    ln = np.linalg.norm(nrm)
+                    if ln <= 1e-12 * size * size:
+                        continue
+                    nrm /= ln
+                    dist = (allp - a) @ nrm
+                    if dist.min() >= -1e-9 * size:
+                        planes.append(np.append(nrm, nrm @ a - 1e-9 * size))
+                    elif dist.max() <= 1e-9 * size:
+                        planes.append(np.append(-nrm, -(nrm @ a) - 1e-9 * size))
+    if not planes:
+        return tris
+    out = clip_triangles(np.ascontiguousarray(tris), np.array(planes))
+    if len(out) == 0:
+        return out
+    area = 0.5 * np.linalg.norm(np.cross(out[:, 1] - out[:, 0], out[:, 2] - out[:, 0]), axis=1)
+    scale = float(np.ptp(recv, axis=0).max()) ** 2
+    return out[area > 1e-10 * scale]

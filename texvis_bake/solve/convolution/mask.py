@@ -1,0 +1,346 @@
+"""The projection frame and the shadow mask of one convolution link (DESIGN.md §4.1).
+
+Frame: ``d`` is the main direction from the source centre to the receiver centre (a distant
+light: its direction of travel). For a finite source, points are described by in-plane
+coordinates ``xy`` (axes ``e1, e2`` perpendicular to ``d``, origin on the axis through the source
+centre) and a depth ``h = (p - o).d`` from the source centre; a point is projected *from the
+source centre* onto the plane at depth H as ``xy * H / h``. With the source at depth 0 and a
+blocker plane at depth h_b between it and the receiver plane h_r,
+
+    t = h_b / h_r        (receiver coordinates -> blocker-plane coordinates),
+    k = 1 - t            (source coordinates -> blocker-plane coordinates: the kernel scale),
+
+and the occluded fraction of the source seen from receiver point y is the correlation of the
+blocker image with the source image scaled by k, read at t * y (seed §3). For a distant light,
+projection is orthographic along ``d``, the source image is the light's disk in tangent
+coordinates, t = 1 and k = the blocker's height above the receiver.
+
+Sub-blockers (each with its own plane) give one occlusion image each; the mask is the product of
+their visibilities, computed with the source transforms made once (:class:`..fft.Correlator`).
+Where a sub-blocker's penumbra is narrower than half a texel the kernel is below pixel size: its
+visibility is its coverage image (no FFT).
+
+Irradiance weighting (beyond the seed): what a receiver point y needs is the visibility weighted
+by the point-to-point kernel K(x, y) = cos_s cos_r / r^2 over the source, not the bare area
+fraction (a 0.5 m light 1.5 m above a floor: 0.52 against 0.485 at one penumbra point). The
+source image is weighted by K from the receiver's centre c, and the change of K with y is taken
+to first order: K(x,y)/K(x,c) ~ 1 + a(y).(x - x_bar), so V(y) = V0(y) - a(y).W(y) with two more
+correlations (kernels K0 (x - x_bar)). The mask keeps V0 and W (3 channels); a(y) is evaluated
+analytically per point. Finite sources cost 3 + 4N transforms, distant lights (a = 0) 1 + 2N.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.ndimage import map_coordinates
+
+from .fft import Correlator, padded_shape
+from .raster import coverage, disk_image, value_image
+
+FFT_SIDE_CAP = 2  # a sub-blocker's image is at most this many times the texture's side
+
+
+@dataclass
+class Source:
+    """What emits along the link. Finite: ``polys`` (k,4,3) m, ``nverts`` (k,), ``values`` (k,)
+    W/m^2 (the grey levels: each leaf's radiosity, so textured sources show their shadows), and
+    the source's plane ``centre``/``normal``. Distant: ``direction`` (3,) of travel and
+    ``half_angle`` rad."""
+
+    polys: np.ndarray | None = None
+    nverts: np.ndarray | None = None
+    values: np.ndarray | None = None
+    centre: np.ndarray | None = None
+    normal: np.ndarray | None = None
+    direction: np.ndarray | None = None
+    half_angle: float = 0.0
+
+    @property
+    def distant(self) -> bool:
+        return self.direction is not None
+
+
+@dataclass
+class Frame:
+    origin: np.ndarray      # (3,) source centre (distant light: receiver centre)
+    axes: np.ndarray        # (3,3) rows e1, e2, d
+    distant: bool
+    h_r: float              # receiver plane: depth (finite) or 0 (distant: heights are -h)
+
+    def local(self, p: np.ndarray) -> np.ndarray:
+        """(k,3): x, y, depth h = (p - o).d."""
+        return (np.asarray(p, dtype=np.float64).reshape(-1, 3) - self.origin) @ self.axes.T
+
+    def onto(self, p_local: np.ndarray, depth: float) -> np.ndarray:
+        """(k,2) in-plane coordinates of points projected onto the plane at ``depth``."""
+        if self.distant:
+            return p_local[:, :2].copy()
+        h = np.maximum(p_local[:, 2], 1e-6 * max(self.h_r, 1e-12))
+        return p_local[:, :2] * (depth / h)[:, None]
+
+    def scales(self, h_b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(t, k) per blocker depth (see module docstring)."""
+        h_b = np.asarray(h_b, dtype=np.float64)
+        if self.distant:
+            return np.ones_like(h_b), np.maximum(self.h_r - h_b, 0.0)
+        t = np.clip(h_b / self.h_r, 1e-6, 1.0)
+        return t, 1.0 - t
+
+
+def _basis(d: np.ndarray) -> np.ndarray:
+    a = np.array([1.0, 0.0, 0.0]) if abs(d[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    e1 = np.cross(d, a)
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(d, e1)
+    return np.stack([e1, e2, d])
+
+
+def make_frame(source: Source, recv_poly: np.ndarray, recv_nv: int) -> Frame:
+    rc = recv_poly[:recv_nv].mean(axis=0)
+    if source.distant:
+        d = np.asarray(source.direction, dtype=np.float64)
+        d = d / np.linalg.norm(d)
+        fr = Frame(rc, _basis(d), True, 0.0)
+        h = fr.local(recv_poly[:recv_nv])[:, 2]
+        fr.h_r = float(0.5 * (h.min() + h.max()))
+        return fr
+    o = np.asarray(source.centre, dtype=np.float64)
+    d = rc - o
+    d = d / np.linalg.norm(d)
+    fr = Frame(o, _basis(d), False, 1.0)
+    h = fr.local(recv_poly[:recv_nv])[:, 2]
+    fr.h_r = float(0.5 * (h.min() + h.max()))
+    return fr
+
+
+def source_extent(frame: Frame, source: Source) -> tuple[np.ndarray, np.ndarray]:
+    """(lo, hi) of the source image in source coordinates (m; distant: tangent units)."""
+    if source.distant:
+        r = float(np.tan(source.half_angle))
+        return np.array([-r, -r]), np.array([r, r])
+    pts = np.concatenate([source.polys[i, : source.nverts[i]] for i in range(len(source.polys))])
+    xy = frame.local(pts)[:, :2]
+    return xy.min(axis=0), xy.max(axis=0)
+
+
+@dataclass
+class ShadowMask:
+    """Visibility texture of one link over its receiver, with the frame that maps points to it.
+
+    ``v`` (nx, ny) float32 is V0; ``w`` (2, nx, ny) float32 the first-order kernel correction
+    (None for distant lights); ``source_*`` give a(y) (see module docstring)."""
+
+    frame: Frame
+    grid_lo: np.ndarray     # (2,) receiver-plane coordinate of pixel (0,0)'s centre
+    pixel_m: float          # texel size on the receiver plane
+    v: np.ndarray
+    w: np.ndarray | None = None
+    source_point: np.ndarray | None = None      # (3,) x_bar on the source plane
+    source_normal: np.ndarray | None = None
+    source_tangents: np.ndarray | None = None   # (2,3): source-plane moves per unit x, y
+    recv_centre: np.ndarray | None = None
+    recv_normal: np.ndarray | None = None
+
+    @property
+    def resolution(self) -> int:
+        return int(max(self.v.shape))
+
+    def _lookup(self, img: np.ndarray, c: np.ndarray) -> np.ndarray:
+        return map_coordinates(img.astype(np.float64), c.T, order=1, mode="nearest")
+
+    def visibility(self, points: np.ndarray) -> np.ndarray:
+        """V (k,) at world points on the receiver (bilinear, clamped at the edges)."""
+        points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        loc = self.frame.local(points)
+        y = self.frame.onto(loc, self.frame.h_r)
+        c = (y - self.grid_lo) / self.pixel_m
+        v = self._lookup(self.v, c)
+        if self.w is not None:
+            a = self.gradient(points) - self.gradient(self.recv_centre[None])
+            v = v - a[:, 0] * self._lookup(self.w[0], c) - a[:, 1] * self._lookup(self.w[1], c)
+        return np.clip(v, 0.0, 1.0)
+
+    def gradient(self, y: np.ndarray) -> np.ndarray:
+        """(k,2): d log K(x, y) / dx at x_bar, per unit of source coordinates."""
+        out = np.zeros((len(y), 2))
+        step = 1e-3 * max(self.pixel_m, 1e-9)
+        for a in range(2):
+            kp = _log_kernel(self.source_point + step * self.source_tangents[a], self.source_normal, y, self.recv_normal)
+            km = _log_kernel(self.source_point - step * self.source_tangents[a], self.source_normal, y, self.recv_normal)
+            out[:, a] = (kp - km) / (2 * step)
+        return out
+
+
+def _log_kernel(x: np.ndarray, n_s: np.ndarray, y: np.ndarray, n_r: np.ndarray) -> np.ndarray:
+    v = y - x
+    r2 = np.maximum((v * v).sum(axis=-1), 1e-300)
+    cs = np.maximum(v @ n_s, 1e-12)
+    cr = np.maximum(-(v @ n_r), 1e-12)
+    return np.log(cs) + np.log(cr) - 2.0 * np.log(r2)
+
+
+@dataclass
+class MaskTimes:
+    images_s: float = 0.0
+    fft_s: float = 0.0
+    ffts: int = 0
+    fft_side: int = 0
+    sub_blockers: int = 0
+
+
+def _recv_normal(recv: np.ndarray) -> np.ndarray:
+    nrm = np.cross(recv[1] - recv[0], recv[2] - recv[0])
+    if len(recv) == 4:
+        nrm = np.cross(recv[2] - recv[0], recv[3] - recv[1])
+    return nrm / max(np.linalg.norm(nrm), 1e-300)
+
+
+def _source_plane_points(frame: Frame, source: Source, xy: np.ndarray) -> np.ndarray:
+    """World points on the source plane whose orthographic image (along d) is ``xy`` (...,2)."""
+    e1, e2, d = frame.axes
+    base = frame.origin + xy[..., 0:1] * e1 + xy[..., 1:2] * e2
+    n_s = np.asarray(source.normal, dtype=np.float64)
+    den = float(d @ n_s)
+    lam = ((source.centre - base) @ n_s) / den if abs(den) > 1e-12 else np.zeros(base.shape[:-1])
+    return base + lam[..., None] * d
+
+
+def shadow_mask(frame: Frame, source: Source, recv_poly: np.ndarray, recv_nv: int,
+                sub_blockers: list[np.ndarray], n: int,
+                irradiance_weighted: bool = True) -> tuple[ShadowMask, MaskTimes]:
+    """The mask (about n x n texels over the receiver) for blockers given as world triangles,
+    one (m,3,3) array per sub-blocker (already clipped to lie between source and receiver).
+    ``irradiance_weighted=False`` gives the seed's bare area fraction of the source."""
+    times = MaskTimes()
+    t0 = time.perf_counter()
+    recv = recv_poly[:recv_nv]
+    r_xy = frame.onto(frame.local(recv), frame.h_r)
+    r_lo, r_hi = r_xy.min(axis=0), r_xy.max(axis=0)
+    r_size = float(max((r_hi - r_lo).max(), 1e-12))
+    pix = r_size / max(n - 1, 1)
+    nxy = tuple(np.maximum(np.ceil((r_hi - r_lo) / pix).astype(int) + 1, 2))
+    grid = r_lo                         # texel centres at grid + pix * k
+    s_lo, s_hi = source_extent(frame, source)
+    s_size = float((s_hi - s_lo).max())
+    blockers = [b.reshape(-1, 3, 3) for b in sub_blockers if len(b)]
+    times.sub_blockers = len(blockers)
+    mask = ShadowMask(frame, grid, pix, np.ones(nxy, np.float32))
+    if not blockers:
+        times.images_s += time.perf_counter() - t0
+        return mask, times
+    local = [frame.local(b.reshape(-1, 3)).reshape(-1, 3, 3) for b in blockers]
+    h_b = np.array([0.5 * (lc[..., 2].min() + lc[..., 2].max()) for lc in local])
+    if frame.distant:
+        t = np.ones(len(local))
+        k = np.maximum(frame.h_r - h_b, 0.0)     # height above the receiver (x tangent units)
+    else:
+        h_b = np.clip(h_b, 1e-6 * frame.h_r, frame.h_r)
+        t, k = frame.scales(h_b)
+    penumbra = s_size * k / t            # width on the receiver plane
+    conv = penumbra >= 0.5 * pix
+    v0 = np.ones(nxy)
+    w = np.zeros((2,) + nxy)
+    centres = [grid[a] + pix * np.arange(nxy[a]) for a in range(2)]
+    # Sharp sub-blockers: coverage on the receiver's own grid, scaled into their plane.
+    for i in np.nonzero(~conv)[0]:
+        q = frame.onto(local[i].reshape(-1, 3), h_b[i]).reshape(-1, 3, 2)
+        origin = t[i] * (grid - 0.5 * pix)
+        vis = 1.0 - coverage((q - origin) / (t[i] * pix), nxy)
+        w *= vis
+        v0 *= vis
+    first_order = False
+    if np.any(conv):
+        # Source image: m_s texels across the source, so that every sub-blocker's penumbra is
+        # resolved by m_s of its own texels, the largest at least at texture resolution, and no
+        # sub-blocker image exceeds FFT_SIDE_CAP times the texture side.
+        p_c = penumbra[conv]
+        m_s = int(np.ceil(p_c.max() / pix))
+        m_cap = int(np.floor(FFT_SIDE_CAP * n * p_c.min() / r_size))
+        m_s = max(1, min(m_s, n, max(m_cap, 1)))
+        h_s = s_size / m_s
+        m_xy = np.maximum(np.ceil((s_hi - s_lo) / h_s - 1e-9).astype(int), 1)
+        sx = s_lo[0] + h_s * (np.arange(m_xy[0]) + 0.5)
+        sy = s_lo[1] + h_s * (np.arange(m_xy[1]) + 0.5)
+        gx, gy = np.meshgrid(sx, sy, indexing="ij")
+        kernels = []
+        if source.distant:
+            src = disk_image(tuple(m_xy), tuple(-s_lo / h_s), float(np.tan(source.half_angle)) / h_s)
+            if not src.sum() > 0:
+                src = np.ones(tuple(m_xy))
+            kernels.append(src / src.sum())
+        else:
+            tris, vals = _source_triangles(frame, source)
+            src = value_image((tris - s_lo) / h_s, vals, tuple(m_xy))
+        if not source.distant and not irradiance_weighted:
+            kernels.append(src / src.sum() if src.sum() > 0 else np.ones(tuple(m_xy)) / src.size)
+        elif not source.distant:
+            pts = _source_plane_points(frame, source, np.stack([gx, gy], axis=-1))
+            rc, rn = recv.mean(axis=0), _recv_normal(recv)
+            lk = _log_kernel(pts, np.asarray(source.normal, float), rc[None, None, :], rn)
+            src = src * np.exp(lk - lk.max())
+            if not src.sum() > 0:
+                src = np.ones(tuple(m_xy))
+            k0 = src / src.sum()
+            xbar = np.array([(k0 * gx).sum(), (k0 * gy).sum()])
+            kernels += [k0, k0 * (gx - xbar[0]), k0 * (gy - xbar[1])]
+            first_order = True
+            tang = _source_plane_points(frame, source, np.array([[xbar[0] + 1, xbar[1]], [xbar[0], xbar[1] + 1]]))
+            x_pt = _source_plane_points(frame, source, xbar[None])[0]
+            mask.source_point, mask.source_normal = x_pt, np.asarray(source.normal, float)
+            mask.source_tangents = tang - x_pt
+            mask.recv_centre, mask.recv_normal = rc, rn
+        sizes, plans = [], []
+        for i in np.nonzero(conv)[0]:
+            h_i = k[i] * h_s                     # blocker-plane texel
+            rho_i = h_i / t[i]                   # that texel on the receiver plane
+            n_i = np.ceil((r_hi - r_lo) / rho_i).astype(int) + 2
+            sizes.append(tuple(n_i + m_xy - 1))
+            plans.append((i, h_i, rho_i, n_i))
+        shape = padded_shape(sizes)
+        times.images_s += time.perf_counter() - t0
+        t1 = time.perf_counter()
+        corr = Correlator(kernels, shape)
+        times.fft_s += time.perf_counter() - t1
+        for (i, h_i, rho_i, n_i), size in zip(plans, sizes):
+            t0 = time.perf_counter()
+            q0 = t[i] * (r_lo - rho_i)           # blocker-plane coordinate of mask texel 0's centre
+            b_origin = q0 + k[i] * s_lo          # lower corner of blocker texel 0
+            q = frame.onto(local[i].reshape(-1, 3), h_b[i]).reshape(-1, 3, 2)
+            img = coverage((q - b_origin) / h_i, size)
+            times.images_s += time.perf_counter() - t0
+            t1 = time.perf_counter()
+            occl = corr.correlate(img, tuple(n_i))
+            times.fft_s += time.perf_counter() - t1
+            t0 = time.perf_counter()
+            # Mask texel j of sub-blocker i sits at receiver coordinate r_lo - rho_i + rho_i * j.
+            cx = (centres[0] - (r_lo[0] - rho_i)) / rho_i
+            cy = (centres[1] - (r_lo[1] - rho_i)) / rho_i
+            ix, iy = np.meshgrid(cx, cy, indexing="ij")
+            coords = [ix.ravel(), iy.ravel()]
+            res = [map_coordinates(o, coords, order=1, mode="nearest").reshape(nxy) for o in occl]
+            vis = np.clip(1.0 - res[0], 0.0, 1.0)
+            if first_order:
+                for a in range(2):
+                    w[a] = w[a] * vis + res[1 + a] * v0
+            v0 = v0 * vis
+            times.images_s += time.perf_counter() - t0
+        times.ffts = corr.ffts
+        times.fft_side = int(max(shape))
+    else:
+        times.images_s += time.perf_counter() - t0
+    mask.v = np.clip(v0, 0.0, 1.0).astype(np.float32)
+    mask.w = w.astype(np.float32) if first_order else None
+    return mask, times
+
+
+def _source_triangles(frame: Frame, source: Source) -> tuple[np.ndarray, np.ndarray]:
+    """The source's polygons drawn orthographically along d: (k,3,2) triangles and values."""
+    tris, vals = [], []
+    for i in range(len(source.polys)):
+        xy = frame.local(source.polys[i, : source.nverts[i]])[:, :2]
+        for j in range(1, source.nverts[i] - 1):
+            tris.append(np.stack([xy[0], xy[j], xy[j + 1]]))
+            vals.append(source.values[i])
+    return np.array(tris).reshape(-1, 3, 2), np.array(vals, dtype=np.float64)

@@ -1,0 +1,90 @@
+"""The one rasteriser of the convolution stage: area coverage of 2D triangles.
+
+Images are indexed ``[ix, iy]``; pixel ``(i, j)`` covers ``[i, i+1) x [j, j+1)`` in the pixel
+coordinates the caller gives the triangles in. Coverage is measured on a 4x4 supersample grid per
+pixel (binary point samples alias: at 256^2 they leave about 0.04 max error against ray-traced
+visibility, 4x4 coverage about 0.015, DESIGN.md §4.1). Overlapping triangles do not add up: a
+supersample is covered or not. A numba kernel rather than OpenGL: images are small (<= 1.5k^2),
+there is no context to create, and the result is the same bit for bit on every machine.
+"""
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+SUPERSAMPLE = 4
+
+
+@njit(cache=True)
+def _raster(tris, values, nx, ny, ss, use_values):
+    sub = np.zeros((nx * ss, ny * ss), dtype=np.float32)
+    inv = 1.0 / ss
+    for t in range(tris.shape[0]):
+        x0, y0 = tris[t, 0, 0], tris[t, 0, 1]
+        x1, y1 = tris[t, 1, 0], tris[t, 1, 1]
+        x2, y2 = tris[t, 2, 0], tris[t, 2, 1]
+        area = (x1 - x0) * (y2 - y0) - (x2 - x0) * (y1 - y0)
+        if area == 0.0 or not np.isfinite(area):
+            continue
+        if area < 0.0:
+            x1, y1, x2, y2 = x2, y2, x1, y1
+        val = values[t] if use_values else 1.0
+        lo_x = max(int(np.floor(min(x0, x1, x2) * ss)), 0)
+        hi_x = min(int(np.ceil(max(x0, x1, x2) * ss)), nx * ss - 1)
+        lo_y = max(int(np.floor(min(y0, y1, y2) * ss)), 0)
+        hi_y = min(int(np.ceil(max(y0, y1, y2) * ss)), ny * ss - 1)
+        for sx in range(lo_x, hi_x + 1):
+            px = (sx + 0.5) * inv
+            for sy in range(lo_y, hi_y + 1):
+                py = (sy + 0.5) * inv
+                e0 = (x1 - x0) * (py - y0) - (y1 - y0) * (px - x0)
+                e1 = (x2 - x1) * (py - y1) - (y2 - y1) * (px - x1)
+                e2 = (x0 - x2) * (py - y2) - (y0 - y2) * (px - x2)
+                if e0 >= 0.0 and e1 >= 0.0 and e2 >= 0.0:
+                    sub[sx, sy] = val
+    out = np.zeros((nx, ny), dtype=np.float64)
+    for i in range(nx):
+        for j in range(ny):
+            s = 0.0
+            for a in range(ss):
+                for b in range(ss):
+                    s += sub[i * ss + a, j * ss + b]
+            out[i, j] = s / (ss * ss)
+    return out
+
+
+def coverage(tris_px: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """Fraction (nx, ny) float64 of each pixel covered by the union of ``tris_px`` (k,3,2)."""
+    tris = np.ascontiguousarray(tris_px, dtype=np.float64).reshape(-1, 3, 2)
+    return _raster(tris, np.zeros(len(tris)), int(shape[0]), int(shape[1]), SUPERSAMPLE, False)
+
+
+def value_image(tris_px: np.ndarray, values: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """Coverage-weighted value (nx, ny) of non-overlapping triangles ``tris_px`` (k,3,2) carrying
+    ``values`` (k,) (a source's radiosity: the grey-level source image)."""
+    tris = np.ascontiguousarray(tris_px, dtype=np.float64).reshape(-1, 3, 2)
+    vals = np.ascontiguousarray(values, dtype=np.float64).reshape(-1)
+    return _raster(tris, vals, int(shape[0]), int(shape[1]), SUPERSAMPLE, True)
+
+
+@njit(cache=True)
+def _disk(nx, ny, cx, cy, r, ss):
+    out = np.zeros((nx, ny))
+    inv = 1.0 / ss
+    for i in range(nx):
+        for j in range(ny):
+            c = 0
+            for a in range(ss):
+                for b in range(ss):
+                    dx = i + (a + 0.5) * inv - cx
+                    dy = j + (b + 0.5) * inv - cy
+                    if dx * dx + dy * dy <= r * r:
+                        c += 1
+            out[i, j] = c / (ss * ss)
+    return out
+
+
+def disk_image(shape: tuple[int, int], centre_px: tuple[float, float], radius_px: float) -> np.ndarray:
+    """Coverage (nx, ny) of a disk (the image of a distant light's cone)."""
+    return _disk(int(shape[0]), int(shape[1]), float(centre_px[0]), float(centre_px[1]),
+                 float(radius_px), SUPERSAMPLE)
