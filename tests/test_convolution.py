@@ -1,7 +1,6 @@
 """Convolution links: masks against known visibility, and the decisions the solver makes."""
 from __future__ import annotations
 
-import dataclasses
 
 import numpy as np
 import pytest

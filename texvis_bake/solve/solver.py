@@ -151,7 +151,8 @@ def solve(prepared: Prepared, cfg: SolverConfig, progress=None) -> Solution:
     if params.convolution:
         decider = Decider(h, dirl, ConvParams(params.e_max_m, params.a_min_m2, params.t_max_s,
                                               cfg.max_sub_blockers, params.display_white_w_m2,
-                                              min(1.0, 4.0 * params.eps_max_w_m2 / params.display_white_w_m2)))
+                                              min(1.0, 4.0 * params.eps_max_w_m2 / params.display_white_w_m2),
+                                              params.area_min_m2))
     textures = ConvTextures()
     refiner = Refiner(h, prepared.rays, dirl, thr, decider)
     stats = SolveStats()

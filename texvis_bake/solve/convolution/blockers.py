@@ -278,11 +278,12 @@ def shaft_patches(recv, emit, nodes, kind, lo, hi, normal, centre, first_child, 
 @njit(cache=True)
 def clip_triangles(tris, planes):
     """Triangles (k,3,3) clipped to the intersection of half-spaces ``n.p >= c`` (planes (m,4):
-    n, c), re-triangulated as fans: (k',3,3)."""
+    n, c), re-triangulated as fans: (k',3,3), and the input triangle of each output (k',)."""
     k = tris.shape[0]
     m = planes.shape[0]
     maxv = 3 + m
     out = np.empty((k * (maxv - 2), 3, 3))
+    src = np.empty(k * (maxv - 2), dtype=np.int64)
     cnt = 0
     a = np.empty((maxv, 3))
     b = np.empty((maxv, 3))
@@ -317,5 +318,6 @@ def clip_triangles(tris, planes):
                 out[cnt, 0, c] = a[0, c]
                 out[cnt, 1, c] = a[i, c]
                 out[cnt, 2, c] = a[i + 1, c]
+            src[cnt] = t
             cnt += 1
-    return out[:cnt]
+    return out[:cnt], src[:cnt]

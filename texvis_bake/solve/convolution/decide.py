@@ -8,19 +8,21 @@ and whose visibility is not proven full, in this order:
 2. ``SelectBlockers`` must find blockers ("no blockers");
 3. the shadow must be sharp enough to matter: with B_max = rho_R B_S F_max / display white and
    P_min the penumbra lower bound, g = B_max / P_min and T g >= 1, T = R's diameter
-   ("shadow smooth");
+   ("shadow smooth"; also when B_max itself is below one texel step, below);
 4. resolution n = smallest power of two >= T g / step, at least 16, at most 512 and at most
-   2 T / E_max texels across R (a blocker touching R gives P_min = 0: the clamp keeps it finite).
+   2 T / sqrt(area_min) texels across R - no finer than the sample spacing of the smallest
+   standard element (a blocker touching R gives P_min = 0: the clamp keeps it finite).
    The seed uses step = 1 (display white per texel); that leaves 17 % of white error at the edge
    of an umbra (measured on samples/occluder_floor.usda), so the solver passes
    step = 4 eps_max / display white: the rule that also stops standard refinement (below), so
    texels and elements obey the same error bound;
-5. sub-blockers: the blocker surfaces, clipped to the space between R and S, are cut into slabs
-   across the main direction, each drawn with its own plane; the number of slabs grows until the
-   largest penumbra-width error (over the slab's and the receiver's depth ranges) is at most
-   ``E_max``, with at most ``max_sub_blockers`` non-empty slabs ("penumbra error over E_max").
-   Unlike the seed, which only splits clusters, slabs also cut surfaces: a wall standing on the
-   floor gets the penumbra that grows along its height;
+5. sub-blockers: the blocker surfaces, clipped to the shaft between R and S, are grouped by
+   connected piece (pieces are never split, as the seed never splits surfaces: the pieces of a
+   cut solid would block the same ray twice), groups drawn each with its own plane. Groups are
+   as many as needed for a largest penumbra-width error (over the group's and the receiver's
+   depth ranges) of at most ``E_max``, and at most ``max_sub_blockers``. Where E_max cannot be
+   reached (a tall object standing on the receiver: the seed's chair feet) the link is kept
+   with the best error, reported per link;
 6. predicted time C (2 + 2N) n^2 log2(n)^2 <= ``t_max`` ("over t_max").
 
 Pairs failing 3 keep their gradient g: the refiner uses it to stop subdividing a receiver whose
@@ -32,15 +34,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ...prepare.hierarchy import CLUSTER, Hierarchy
+from ...prepare.hierarchy import Hierarchy
 from ...prepare.lights import Directional
 from .blockers import clip_triangles, select_blockers, shaft_patches
 from .cost import fft_cost_constant, predicted_seconds
 from .mask import Source, make_frame
 
-REASONS = ("energy below eps", "receiver small", "no blockers", "shadow smooth",
-           "penumbra error over E_max", "over t_max")
-R_ENERGY, R_SMALL, R_NONE, R_SMOOTH, R_PENUMBRA, R_TIME = range(6)
+REASONS = ("energy below eps", "receiver small", "no blockers", "shadow smooth", "over t_max")
+R_ENERGY, R_SMALL, R_NONE, R_SMOOTH, R_TIME = range(5)
 N_MIN, N_MAX = 16, 512
 
 
@@ -52,6 +53,7 @@ class ConvParams:
     max_sub_blockers: int
     display_white: float
     texel_step: float = 1.0     # largest change of illumination (display white) per texel
+    area_min_m2: float = 0.0    # texels no finer than half the side of the smallest element
 
 
 @dataclass
@@ -132,7 +134,10 @@ class Decider:
         gi, di, count = gi.copy(), di.copy(), np.where(big, count, -2)
         none = count == 0
         self.refuse(R_NONE, int(none.sum()))
-        smooth = ~none & (count >= -1) & (di * gi < 1.0)
+        # A shadow whose whole contrast is below one texel step cannot show in a texture,
+        # however sharp (P_min = 0 for a blocker touching R would pass any light otherwise).
+        b_max = rho[idx] * b_src[idx] * f_hi[idx] / self.p.display_white
+        smooth = ~none & (count >= -1) & ((di * gi < 1.0) | (b_max < self.p.texel_step))
         self.refuse(R_SMOOTH, int(smooth.sum()))
         go = np.nonzero(~none & ~smooth & (count > 0))[0]
         self.refuse(R_NONE, int((count == -1).sum()))  # too many to list: treated as unknown
@@ -140,7 +145,7 @@ class Decider:
             li = idx[j]
             tg = di[j] * gi[j] / self.p.texel_step
             n = N_MIN if not np.isfinite(tg) else int(2 ** np.ceil(np.log2(max(tg, 1.0))))
-            cap = 2.0 * di[j] / max(self.p.e_max_m, 1e-12)
+            cap = 2.0 * di[j] / max(np.sqrt(self.p.area_min_m2), 1e-12)
             cap_n = int(2 ** np.floor(np.log2(max(cap, 1.0))))
             if not np.isfinite(tg):
                 n = N_MAX
@@ -163,8 +168,9 @@ class Decider:
         return Source(polys=nd.verts[e][None], nverts=nd.nverts[e:e + 1], values=np.ones(1),
                       centre=nd.centre[e], normal=nd.normal[e])
 
-    def blocker_triangles(self, r: int, e: int, nodes: np.ndarray) -> np.ndarray:
-        """World triangles (m,3,3) of the blockers, clipped to lie in front of both ends."""
+    def blocker_triangles(self, r: int, e: int, nodes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """World triangles (m,3,3) of the blockers, clipped to lie in front of both ends, and the
+        connected piece (component) each belongs to (m,)."""
         h = self.h
         nd = h.nodes
         n = nd.n
@@ -173,82 +179,83 @@ class Decider:
                            nd.normal[:n], nd.centre[:n], nd.first_child[:n], nd.n_children[:n],
                            nd.patch_lo[:n], nd.patch_hi[:n], dirs, 2.0 * h.diagonal_m, 1e-7 * h.diagonal_m)
         if len(pn) == 0:
-            return np.zeros((0, 3, 3))
+            return np.zeros((0, 3, 3)), np.zeros(0, np.int64)
         v = nd.verts[pn]
         quad = nd.nverts[pn] == 4
         tris = np.concatenate([v[:, [0, 1, 2]], v[quad][:, [0, 2, 3]]])
+        comp = h.patches.component[nd.patch[np.concatenate([pn, pn[quad]])]].astype(np.int64)
         tol = 1e-6 * h.diagonal_m
         planes = [np.append(nd.normal[r], nd.normal[r] @ nd.centre[r] + tol)]
         if e >= 0:
             planes.append(np.append(nd.normal[e], nd.normal[e] @ nd.centre[e] + tol))
-        return clip_triangles(np.ascontiguousarray(tris), np.array(planes))
+        out, idx = clip_triangles(np.ascontiguousarray(tris), np.array(planes))
+        return out, comp[idx]
 
     def _plan(self, r: int, e: int, nodes: np.ndarray, n: int):
         nd = self.h.nodes
-        tris = self.blocker_triangles(r, e, nodes)
+        tris, comp = self.blocker_triangles(r, e, nodes)
         if len(tris) == 0:
             return None, R_NONE
         src = self.source_of(e)
         frame = make_frame(src, nd.verts[r], int(nd.nverts[r]))
-        tris = _in_shaft(frame, src, nd.verts[r, : nd.nverts[r]], tris)
+        tris, comp = _in_shaft(frame, src, nd.verts[r, : nd.nverts[r]], tris, comp)
         if len(tris) == 0:
             return None, R_NONE
         depth = frame.local(tris.reshape(-1, 3))[:, 2].reshape(-1, 3)
-        t_lo, t_hi = depth.min(axis=1), depth.max(axis=1)
         hr = frame.local(nd.verts[r, : nd.nverts[r]])[:, 2]
         if src.distant:
             s = 2.0 * np.tan(src.half_angle)
-            w = lambda hb, hr_: s * np.maximum(hr_ - hb, 0.0)  # noqa: E731
-            to_u, from_u = (lambda x: x), (lambda u: u)
+            floor = 0.0
         else:
             from .mask import source_extent
             s_lo, s_hi = source_extent(frame, src)
             s = float((s_hi - s_lo).max())
             floor = 1e-3 * frame.h_r
-            t_lo, t_hi = np.maximum(t_lo, floor), np.maximum(t_hi, floor)
-            w = lambda hb, hr_: s * np.maximum(hr_ - hb, 0.0) / np.maximum(hb, floor)  # noqa: E731
-            to_u, from_u = (lambda x: 1.0 / x), (lambda u: 1.0 / u)
+
+        def width(hb, hr_):
+            hb = np.asarray(hb, dtype=np.float64)
+            if src.distant:
+                return s * np.maximum(hr_ - hb, 0.0)
+            return s * np.maximum(hr_ - hb, 0.0) / np.maximum(hb, floor)
+
         hr_lo, hr_hi = float(hr.min()), float(hr.max())
         hr_mid = 0.5 * (hr_lo + hr_hi)
-        b_lo, b_hi = float(t_lo.min()), float(t_hi.max())
-        best = None
-        for n_slabs in range(1, 4 * self.p.max_sub_blockers + 1):
-            edges = from_u(np.linspace(to_u(b_lo), to_u(b_hi), n_slabs + 1))
-            edges = np.sort(edges)
-            err, ranges = 0.0, []
-            for k in range(n_slabs):
-                z0, z1 = edges[k], edges[k + 1]
-                inside = (t_hi >= z0) & (t_lo <= z1)
-                if not np.any(inside):
-                    continue
-                c0, c1 = max(z0, t_lo[inside].min()), min(z1, t_hi[inside].max())
-                mid = 0.5 * (c0 + c1)
-                wbar = w(mid, hr_mid)
-                err = max(err, abs(w(c0, hr_hi) - wbar), abs(w(c1, hr_lo) - wbar),
-                          abs(w(c0, hr_lo) - wbar), abs(w(c1, hr_hi) - wbar))
-                ranges.append((z0, z1))
-            if len(ranges) > self.p.max_sub_blockers:
+
+        def error(lo, hi):
+            """Largest penumbra-width error of one plane at mid depth for a group spanning
+            depths [lo, hi], over the receiver's depth range."""
+            wbar = width(0.5 * (lo + hi), hr_mid)
+            return float(max(abs(width(lo, hr_hi) - wbar), abs(width(hi, hr_lo) - wbar),
+                             abs(width(lo, hr_lo) - wbar), abs(width(hi, hr_hi) - wbar)))
+
+        # Sub-blockers: connected pieces, never split (a cut solid's pieces would block the same
+        # ray twice), grouped in depth order: adjacent groups merge while the merged error stays
+        # within E_max, and further (cheapest first) down to max_sub_blockers.
+        ids, inv = np.unique(comp, return_inverse=True)
+        lo = np.full(len(ids), np.inf)
+        hi = np.full(len(ids), -np.inf)
+        np.minimum.at(lo, inv, depth.min(axis=1))
+        np.maximum.at(hi, inv, depth.max(axis=1))
+        order = np.argsort(0.5 * (lo + hi), kind="stable")
+        groups = [[int(i)] for i in order]
+        g_lo = [lo[i] for i in order]
+        g_hi = [hi[i] for i in order]
+        while len(groups) > 1:
+            merged = [error(min(g_lo[k], g_lo[k + 1]), max(g_hi[k], g_hi[k + 1])) for k in range(len(groups) - 1)]
+            k = int(np.argmin(merged))
+            if merged[k] > self.p.e_max_m and len(groups) <= self.p.max_sub_blockers:
                 break
-            best = (err, edges, ranges)
-            if err <= self.p.e_max_m:
-                break
-        if best is None or best[0] > self.p.e_max_m:
-            return None, R_PENUMBRA
-        err, edges, ranges = best
-        pred = float(predicted_seconds(self.c_fft, n, len(ranges)))
+            groups[k] += groups.pop(k + 1)
+            g_lo[k] = min(g_lo[k], g_lo.pop(k + 1))
+            g_hi[k] = max(g_hi[k], g_hi.pop(k + 1))
+        err = max(error(a, b) for a, b in zip(g_lo, g_hi))
+        pred = float(predicted_seconds(self.c_fft, n, len(groups)))
         if pred > self.p.t_max_s:
             return None, R_TIME
-        d = frame.axes[2]
-        subs = []
-        for z0, z1 in ranges:
-            planes = np.array([np.append(d, d @ frame.origin + z0), np.append(-d, -(d @ frame.origin + z1))])
-            part = clip_triangles(np.ascontiguousarray(tris), planes)
-            if len(part):
-                subs.append(part)
+        subs = [tris[np.isin(inv, g)] for g in groups]
         return Plan(r, e, n, subs, float(err), pred), None
 
-
-def _in_shaft(frame, src: Source, recv: np.ndarray, tris: np.ndarray) -> np.ndarray:
+def _in_shaft(frame, src: Source, recv: np.ndarray, tris: np.ndarray, comp: np.ndarray):
     """The blocker triangles clipped to the shaft: the convex hull of the receiver and the
     source polygons (a distant light: the receiver swept toward it, widened by its cone), so
     that surfaces beside the shaft (walls meeting the receiver's edge) do not count as blockers.
@@ -268,7 +275,7 @@ def _in_shaft(frame, src: Source, recv: np.ndarray, tris: np.ndarray) -> np.ndar
             nrm /= ln
             if (c - a) @ nrm < 0:
                 nrm = -nrm
-            planes.append(np.append(nrm, nrm @ a - widen))
+            planes.append(np.append(nrm, nrm @ a - widen + 1e-6 * float(np.ptp(recv, axis=0).max())))
     else:
         pts_s = src.polys[0, : src.nverts[0]]
         allp = np.concatenate([recv, pts_s])
@@ -283,15 +290,19 @@ def _in_shaft(frame, src: Source, recv: np.ndarray, tris: np.ndarray) -> np.ndar
                         continue
                     nrm /= ln
                     dist = (allp - a) @ nrm
+                    # Strictly inside (by 1e-6 of the size): surfaces lying on the hull's
+                    # boundary (a box's walls around two of its faces) block nothing.
                     if dist.min() >= -1e-9 * size:
-                        planes.append(np.append(nrm, nrm @ a - 1e-9 * size))
+                        planes.append(np.append(nrm, nrm @ a + 1e-6 * size))
                     elif dist.max() <= 1e-9 * size:
-                        planes.append(np.append(-nrm, -(nrm @ a) - 1e-9 * size))
+                        planes.append(np.append(-nrm, -(nrm @ a) + 1e-6 * size))
     if not planes:
-        return tris
-    out = clip_triangles(np.ascontiguousarray(tris), np.array(planes))
+        return tris, comp
+    out, idx = clip_triangles(np.ascontiguousarray(tris), np.array(planes))
     if len(out) == 0:
-        return out
+        return out, comp[idx]
     area = 0.5 * np.linalg.norm(np.cross(out[:, 1] - out[:, 0], out[:, 2] - out[:, 0]), axis=1)
     scale = float(np.ptp(recv, axis=0).max()) ** 2
-    return out[area > 1e-10 * scale]
+    keep = area > 1e-10 * scale
+    return out[keep], comp[idx][keep]
+
