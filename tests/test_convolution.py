@@ -1,6 +1,7 @@
 """Convolution links: masks against known visibility, and the decisions the solver makes."""
 from __future__ import annotations
 
+import dataclasses
 
 import numpy as np
 import pytest
@@ -86,3 +87,126 @@ def test_distant_light_mask_is_the_blocker_shadow():
     assert v[0] == pytest.approx(0.0, abs=0.02)
     assert v[1] == pytest.approx(1.0, abs=0.02)
     assert v[2] == pytest.approx(0.5, abs=0.08)
+
+
+# ---------------------------------------------------------------------------- solver level
+def _quad_mesh(b, name, quads, mat, **kw):
+    quads = np.asarray(quads, dtype=float).reshape(-1, 4, 3)
+    k = len(quads)
+    base = (np.arange(k) * 4)[:, None]
+    tris = np.concatenate([base + [0, 1, 2], base + [0, 2, 3]])
+    b.add_mesh(name, quads.reshape(-1, 3), tris, mat, **kw)
+
+
+def _plate(cx, cz, half, y, down=False):
+    """A horizontal square facing up (or down) at height y."""
+    q = [[cx - half, y, cz - half], [cx - half, y, cz + half], [cx + half, y, cz + half], [cx + half, y, cz - half]]
+    return q[::-1] if down else q
+
+
+def _floor_scene(plates=(), boxes=(), light_y=2.0, light_half=0.25, radiance=20.0):
+    """Floor (2 x 2 m, +y up) under a downward square light; double-sided plates (cx, cz, half,
+    y) and open-bottom boxes (lo, hi) as blockers."""
+    from texvis_bake import radiometry
+    from texvis_bake.bench.rooms import _box
+    from texvis_bake.scene import SceneBuilder
+
+    b = SceneBuilder("<floor>")
+    grey = b.material("grey", (0.5, 0.5, 0.5))
+    white = b.material("white", (0.7, 0.7, 0.7))
+    light = b.material("light", (0, 0, 0), radiometry.exitance_from_radiance(np.full(3, radiance)))
+    _quad_mesh(b, "floor", [_plate(0, 0, 1.0, 0.0)], grey)
+    for i, (cx, cz, half, y) in enumerate(plates):
+        _quad_mesh(b, f"plate{i}", [_plate(cx, cz, half, y)], white, double_sided=True)
+    for i, (lo, hi) in enumerate(boxes):
+        _quad_mesh(b, f"box{i}", _box(lo, hi, bottom=False), white)
+    _quad_mesh(b, "light", [_plate(0, 0, light_half, light_y, down=True)], light, is_light=True)
+    return b.build()
+
+
+def _penumbra_error(scene, sol, n=300, samples=512):
+    """(mean, max) |B - B_ref| / display white at floor points in penumbra of the reference."""
+    from texvis_bake.bench.shadows import _penumbra_points
+    from texvis_bake.reference import ReferenceEstimator
+    from texvis_bake.solve.exposure import luminance
+
+    tri, bary, _ = _penumbra_points(scene, sol.prepared.rays, n, seed=5)
+    ref = luminance(ReferenceEstimator(scene, sol.prepared.rays).radiosity(tri, bary, samples=samples,
+                                                                            seed=2).radiosity)
+    err = np.abs(luminance(sol.evaluate(tri, bary)) - ref) / sol.params.display_white_w_m2
+    return float(err.mean()), float(err.max()), len(tri)
+
+
+def _solve(scene, **kw):
+    from texvis_bake.config import SolverConfig
+    from texvis_bake.prepare import prepare
+    from texvis_bake.solve.solver import solve
+
+    return solve(prepare(scene), dataclasses.replace(SolverConfig(), **kw))
+
+
+def test_blocker_over_floor_matches_reference_in_penumbra(samples_dir):
+    from texvis_bake.io import read_scene
+
+    scene = read_scene(samples_dir / "occluder_floor.usda")
+    sol = _solve(scene)
+    assert len(sol.textures) >= 1
+    mean, worst, n = _penumbra_error(scene, sol, n=1000)
+    assert n > 100
+    assert mean <= 0.02 and worst <= 0.06, (mean, worst)
+    plain_mean, _, _ = _penumbra_error(scene, _solve(scene, no_convolution=True), n=1000)
+    assert mean < 0.5 * plain_mean, (mean, plain_mean)
+
+
+def test_no_blockers_no_convolution_link():
+    scene = _floor_scene()
+    sol = _solve(scene)
+    assert len(sol.textures) == 0
+    assert sol.decide_stats.accepted == 0
+
+
+def test_blocker_touching_receiver_stays_finite_and_clamped():
+    # A box standing on the floor: the penumbra bound is zero, the gradient infinite.
+    scene = _floor_scene(boxes=[((-0.2, 0.0, -0.2), (0.2, 0.05, 0.2))], light_y=1.0)
+    sol = _solve(scene)
+    assert np.all(np.isfinite(sol.b))
+    assert len(sol.textures) >= 1
+    area_min = sol.params.area_min_m2
+    for lk in sol.textures.links:
+        assert np.all(np.isfinite(lk.mask.v))
+        diam = np.linalg.norm(np.ptp(sol.hierarchy.nodes.verts[lk.recv], axis=0))
+        assert lk.mask.resolution <= min(513, 2 * diam / np.sqrt(area_min) + 2)
+    tri = np.arange(sol.prepared.scene.n_triangles)
+    assert np.all(np.isfinite(sol.evaluate(tri, np.full((len(tri), 3), 1 / 3))))
+
+
+def test_lower_e_max_gives_more_sub_blockers_and_lower_error():
+    # Plates at three heights: one plane for all of them draws every penumbra wrong.
+    scene = _floor_scene(plates=[(-0.5, -0.4, 0.18, 0.25), (0.0, 0.45, 0.18, 0.8), (0.5, -0.3, 0.18, 1.35)])
+    coarse = _solve(scene, e_max=10.0)
+    fine = _solve(scene, e_max=0.01)
+    sub = lambda s: max(lk.n_sub_blockers for lk in s.textures.links)  # noqa: E731
+    assert len(coarse.textures) >= 1 and len(fine.textures) >= 1
+    assert sub(fine) > sub(coarse)
+    e_coarse, _, _ = _penumbra_error(scene, coarse)
+    e_fine, _, _ = _penumbra_error(scene, fine)
+    assert e_fine < 0.8 * e_coarse, (e_fine, e_coarse)
+
+
+def test_no_convolution_switch_and_report(samples_dir, tmp_path):
+    import json
+
+    from texvis_bake.cli import main
+
+    out = tmp_path / "o.usda"
+    rep = tmp_path / "r.json"
+    assert main(["bake", str(samples_dir / "occluder_floor.usda"), "-o", str(out), "--report", str(rep), "-q"]) == 0
+    conv = json.loads(rep.read_text())["effects"]["convolution"]
+    assert conv["links"] >= 1 and conv["ffts"] > 0
+    assert set(conv["refused"]) >= {"no blockers", "shadow smooth", "receiver small", "over t_max",
+                                    "energy below eps"}
+    assert conv["texture_size"]["max"] <= 513
+    rep2 = tmp_path / "r2.json"
+    assert main(["bake", str(samples_dir / "occluder_floor.usda"), "-o", str(tmp_path / "p.usda"),
+                 "--report", str(rep2), "--no-convolution", "-q"]) == 0
+    assert json.loads(rep2.read_text())["effects"]["convolution"]["links"] == 0

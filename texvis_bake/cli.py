@@ -47,7 +47,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_params(b, LoadOptions, "scene loading")
     _add_params(b, SolverConfig, "solver (SI units; 'auto' defaults scale with the scene)")
     bench = sub.add_parser("bench", help="benchmarks (printed tables, not timed tests)")
-    bench.add_argument("name", choices=["solve"], help="solve: scaling on generated rooms")
+    bench.add_argument("name", choices=["solve", "conv-link", "shadows"],
+                       help="solve: scaling on generated rooms; conv-link: one 256^2 convolution link; "
+                            "shadows: office with/without convolution links against a reference")
     bench.add_argument("--sizes", default="1000,4000,16000,64000", help="polygon counts")
     bench.add_argument("--repeat", type=int, default=1, help="runs per size (median reported)")
     return p
@@ -90,6 +92,16 @@ def main(argv: list[str] | None = None) -> int:
                   f"{r['times_s']['total']:.2f} s")
             return 0
         if args.command == "bench":
+            if args.name == "conv-link":
+                from .bench import shadows
+
+                shadows.print_conv_link(shadows.conv_link(max(args.repeat, 30)))
+                return 0
+            if args.name == "shadows":
+                from .bench import shadows
+
+                shadows.print_shadows(shadows.shadows())
+                return 0
             from .bench import solve_scaling
 
             return solve_scaling.main([int(s) for s in args.sizes.split(",")], args.repeat)

@@ -90,6 +90,7 @@ class Hierarchy:
     root: int
     diagonal_m: float
     projected: np.ndarray | None = None   # (n_cluster_ids, 26): facing fraction per direction
+    planar: np.ndarray | None = None      # (n_cluster_ids,) bool: all its patches in one plane
     _node_object: np.ndarray | None = field(default=None, repr=False)
 
     def node_object(self) -> np.ndarray:
@@ -277,7 +278,29 @@ def build_hierarchy(patches: Patches) -> Hierarchy:
     _aggregate_clusters(nodes, n0, patches)
     # Clusters are numbered before any split element, so ids < n0 index this table.
     projected = projected_area(nodes.patch_lo[:n0], nodes.patch_hi[:n0], patches.normal, patches.area)
-    return Hierarchy(nodes, patches, patch_node, 0, 0.0, projected)
+    planar = _planar(nodes, n0, patches)
+    return Hierarchy(nodes, patches, patch_node, 0, 0.0, projected, planar)
+
+
+def _planar(nd: Nodes, n0: int, patches: Patches) -> np.ndarray:
+    """(n0,) bool: clusters whose patches all lie in one plane with one orientation (a tiled
+    floor): they can receive a convolution link as one receiver."""
+    p = len(patches)
+    out = np.zeros(n0, dtype=bool)
+    if p == 0:
+        return out
+    cen = patches.centroid()
+    off = (patches.normal * cen).sum(axis=1)
+    scale = float(np.ptp(cen, axis=0).max()) or 1.0
+    same = np.zeros(p, dtype=bool)
+    same[1:] = ((patches.normal[1:] * patches.normal[:-1]).sum(axis=1) > 1.0 - 1e-9) & \
+        (np.abs(off[1:] - off[:-1]) <= 1e-6 * scale)
+    breaks = np.concatenate([[0], np.cumsum(~same[1:])])      # breaks[i]: breaks in 1..i
+    clusters = np.nonzero(nd.kind[:n0] == CLUSTER)[0]
+    lo, hi = nd.patch_lo[clusters], nd.patch_hi[clusters]
+    ok = (hi > lo) & (breaks[np.maximum(hi - 1, 0)] - breaks[lo] == 0)
+    out[clusters] = ok
+    return out
 
 
 def _aggregate_clusters(nd: Nodes, n0: int, patches: Patches) -> None:

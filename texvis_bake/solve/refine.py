@@ -312,6 +312,14 @@ class Refiner:
         geo = rho * b * f_dev
         emitter_term = rho * f_hi * rng
         larger_r = (area_r >= area_e) & (area_r > 0)
+        if self.decider is not None:
+            # A planar cluster that may still receive a convolution link (a tiled floor) is kept
+            # whole while a cluster emitter is opened down to the surfaces that can be sources.
+            e_cl = np.zeros(len(r), dtype=bool)
+            e_cl[e >= 0] = nd.kind[e[e >= 0]] == CLUSTER
+            hold = (e_cl & ~no_conv & (nd.kind[r] == CLUSTER) & self.decider.eligible_receiver(r)
+                    & (nd.area[r] >= self.decider.p.a_min_m2))
+            larger_r &= ~hold
         do_r = split & np.where(full_pair, sr_ok & ((geo >= emitter_term) | larger_r), larger_r)
         do_e = split & ~do_r & (area_e > 0) & np.where(full_pair, emitter_term > 0.5 * thr.eps_max, True)
         forced = split & ~do_r & ~do_e
@@ -343,7 +351,7 @@ class Refiner:
 
         nd = self.h.nodes
         thr = self.thr
-        elem_r = nd.kind[r] != CLUSTER
+        elem_r = self.decider.eligible_receiver(r)
         elem_e = e < 0
         elem_e[~elem_e] = nd.kind[e[~elem_e]] != CLUSTER
         shape_ok = elem_r & elem_e & not_proven
@@ -357,12 +365,14 @@ class Refiner:
         if len(cand) == 0:
             return conv, stop, tried
         would_split = err[cand] > thr.eps_max
-        acc, plans, g, diam = self.decider.decide(r[cand], e[cand], f_hi[cand], b[cand], rho[cand],
-                                                  would_split)
+        acc, plans, g, diam, retry = self.decider.decide(r[cand], e[cand], f_hi[cand], b[cand],
+                                                         rho[cand], would_split)
         self.plans.extend(plans)
+        tried[cand[retry]] = False
         conv[cand] = acc
         white = self.decider.p.display_white
         stop[cand] = (~acc & would_split & (g > 0) & np.isfinite(g) & (diam > 0)
+                      & (nd.kind[r[cand]] != CLUSTER)
                       & (0.25 * diam * g <= thr.eps_max / white))
         return conv, stop, tried
 

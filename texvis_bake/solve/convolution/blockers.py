@@ -71,10 +71,13 @@ def _bound(x, lo, hi, o, d, hr_lo, hs_hi, s, distant, rlo, rhi, elo, ehi):
 
 
 @njit(cache=True)
-def select_blockers(recv, emit, kind, lo, hi, normal, centre, verts, nverts, area, first_child,
-                    n_children, patch_lo, patch_hi, root, dir_direction, dir_half, far, tol):
+def select_blockers(recv, emit, rpoly, rnv, rnormal, rcentre, kind, lo, hi, normal, centre, verts,
+                    nverts, area, first_child, n_children, patch_lo, patch_hi, root, dir_direction,
+                    dir_half, far, tol):
     """Per pair: blocker node ids (L, MAX_BLOCKERS) (-1 padded), their count (-1: too many) and a
-    lower bound on the penumbra width (m) they cast on the receiver (L,)."""
+    lower bound on the penumbra width (m) they cast on the receiver (L,). The receiver of pair l
+    is the polygon ``rpoly[l, :rnv[l]]`` with normal ``rnormal[l]`` (an element, or the outline
+    of a planar cluster)."""
     L = recv.shape[0]
     out = np.full((L, MAX_BLOCKERS), -1, dtype=np.int64)
     count = np.zeros(L, dtype=np.int64)
@@ -87,7 +90,8 @@ def select_blockers(recv, emit, kind, lo, hi, normal, centre, verts, nverts, are
         e = emit[li]
         rlo = lo[r]
         rhi = hi[r]
-        rc = centre[r]
+        rc = rcentre[li]
+        rn = rnormal[li]
         distant = e < 0
         d = np.zeros(3)
         o = np.zeros(3)
@@ -142,10 +146,10 @@ def select_blockers(recv, emit, kind, lo, hi, normal, centre, verts, nverts, are
             e_plo = patch_lo[e]
             e_phi = patch_hi[e]
         hr_lo = np.inf
-        for a in range(nverts[r]):
+        for a in range(rnv[li]):
             hh = 0.0
             for c in range(3):
-                hh += (verts[r, a, c] - o[c]) * d[c]
+                hh += (rpoly[li, a, c] - o[c]) * d[c]
             hr_lo = min(hr_lo, hh)
         slo = np.minimum(rlo, elo)
         shi = np.maximum(rhi, ehi)
@@ -166,7 +170,7 @@ def select_blockers(recv, emit, kind, lo, hi, normal, centre, verts, nverts, are
                 continue
             if _outside(lo[x], hi[x], slo, shi, lines, nl, tol):
                 continue
-            if _behind(lo[x], hi[x], rc, normal[r], tol):
+            if _behind(lo[x], hi[x], rc, rn, tol):
                 continue
             if not distant and _behind(lo[x], hi[x], centre[e], normal[e], tol):
                 continue
@@ -188,7 +192,7 @@ def select_blockers(recv, emit, kind, lo, hi, normal, centre, verts, nverts, are
                         y = first_child[chosen] + c
                         if _outside(lo[y], hi[y], slo, shi, lines, nl, tol):
                             continue
-                        if _behind(lo[y], hi[y], rc, normal[r], tol):
+                        if _behind(lo[y], hi[y], rc, rn, tol):
                             continue
                         if not distant and _behind(lo[y], hi[y], centre[e], normal[e], tol):
                             continue
@@ -231,9 +235,10 @@ def select_blockers(recv, emit, kind, lo, hi, normal, centre, verts, nverts, are
 
 
 @njit(cache=True)
-def shaft_patches(recv, emit, nodes, kind, lo, hi, normal, centre, first_child, n_children,
-                  patch_lo, patch_hi, dir_direction, far, tol):
-    """Patch-root node ids below ``nodes`` meeting the shaft of one pair, not behind either end."""
+def shaft_patches(recv, emit, rnormal, rcentre, nodes, kind, lo, hi, normal, centre, first_child,
+                  n_children, patch_lo, patch_hi, dir_direction, far, tol):
+    """Patch-root node ids below ``nodes`` meeting the shaft of one pair, not behind either end
+    (the receiver's plane: ``rcentre``, ``rnormal``)."""
     rlo = lo[recv]
     rhi = hi[recv]
     elo = np.empty(3)
@@ -260,7 +265,7 @@ def shaft_patches(recv, emit, nodes, kind, lo, hi, normal, centre, first_child, 
         x = stack.pop()
         if _outside(lo[x], hi[x], slo, shi, lines, nl, tol):
             continue
-        if _behind(lo[x], hi[x], centre[recv], normal[recv], tol):
+        if _behind(lo[x], hi[x], rcentre, rnormal, tol):
             continue
         if not distant and _behind(lo[x], hi[x], centre[emit], normal[emit], tol):
             continue

@@ -21,11 +21,14 @@ and whose visibility is not proven full, in this order:
    cut solid would block the same ray twice), groups drawn each with its own plane. Groups are
    as many as needed for a largest penumbra-width error (over the group's and the receiver's
    depth ranges) of at most ``E_max``, and at most ``max_sub_blockers``. Where E_max cannot be
-   reached (a tall object standing on the receiver: the seed's chair feet) the link is kept
-   with the best error, reported per link;
+   reached (a tall object standing on the receiver: the seed's chair feet, whose shadows it
+   shows with the wrong softness) the pair is refused ("penumbra error over E_max") and its
+   children are tried again: E_max stays a bound, not a target;
 6. predicted time C (2 + 2N) n^2 log2(n)^2 <= ``t_max`` ("over t_max").
 
-Pairs failing 3 keep their gradient g: the refiner uses it to stop subdividing a receiver whose
+Pairs refused for 5 or 6 are tried again on their children (smaller receivers see fewer
+blockers and need smaller textures); other refusals hold for the children too. Pairs failing 3
+keep their gradient g: the refiner uses it to stop subdividing a receiver whose
 elements are already small enough for the smooth shadow (seed §6.3).
 """
 from __future__ import annotations
@@ -34,14 +37,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ...prepare.hierarchy import Hierarchy
+from ...prepare.hierarchy import CLUSTER, Hierarchy
 from ...prepare.lights import Directional
 from .blockers import clip_triangles, select_blockers, shaft_patches
 from .cost import fft_cost_constant, predicted_seconds
 from .mask import Source, make_frame
 
-REASONS = ("energy below eps", "receiver small", "no blockers", "shadow smooth", "over t_max")
-R_ENERGY, R_SMALL, R_NONE, R_SMOOTH, R_TIME = range(5)
+REASONS = ("energy below eps", "receiver small", "no blockers", "shadow smooth",
+           "penumbra error over E_max", "over t_max")
+R_ENERGY, R_SMALL, R_NONE, R_SMOOTH, R_PENUMBRA, R_TIME = range(6)
 N_MIN, N_MAX = 16, 512
 
 
@@ -63,7 +67,9 @@ class Plan:
     recv: int
     emit: int
     n: int
-    sub_blockers: list          # (m,3,3) world triangles per slab
+    sub_blockers: list          # (m,3,3) world triangles per sub-blocker
+    recv_poly: np.ndarray       # (4,3) the receiver's polygon (a planar cluster: its outline)
+    recv_nv: int
     penumbra_error_m: float
     predicted_s: float
 
@@ -82,6 +88,53 @@ class Decider:
         self.p = params
         self.c_fft = fft_cost_constant()
         self.stats = DecideStats()
+        self._outline: dict[int, tuple] = {}
+
+    def eligible_receiver(self, r: np.ndarray) -> np.ndarray:
+        """(L,) bool: elements, and clusters lying in one plane (a tiled floor)."""
+        nd = self.h.nodes
+        out = nd.kind[r] != CLUSTER
+        pl = self.h.planar
+        if pl is not None:
+            c = ~out & (r < len(pl))
+            out[c] = pl[r[c]]
+        return out
+
+    def receivers(self, r: np.ndarray):
+        """Receiver polygons (L,4,3), vertex counts (L,), normals (L,3), centres (L,3) and
+        diameters (L,) m: an element's own, a planar cluster's in-plane bounding rectangle."""
+        nd = self.h.nodes
+        poly = nd.verts[r].copy()
+        nv = nd.nverts[r].astype(np.int64)
+        normal = nd.normal[r].copy()
+        centre = nd.centre[r].copy()
+        for i in np.nonzero(nd.kind[r] == CLUSTER)[0]:
+            c = int(r[i])
+            if c not in self._outline:
+                self._outline[c] = self._cluster_outline(c)
+            poly[i], normal[i], centre[i] = self._outline[c]
+            nv[i] = 4
+        diam = np.zeros(len(r))
+        for a in range(4):
+            for b in range(a + 1, 4):
+                diam = np.maximum(diam, np.linalg.norm(poly[:, a] - poly[:, b], axis=1))
+        return poly, nv, normal, centre, diam
+
+    def _cluster_outline(self, c: int):
+        pt = self.h.patches
+        nd = self.h.nodes
+        lo, hi = nd.patch_lo[c], nd.patch_hi[c]
+        n = pt.normal[lo]
+        a = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+        u = np.cross(n, a)
+        u /= np.linalg.norm(u)
+        v = np.cross(n, u)
+        pts = np.concatenate([pt.verts[i, : pt.nverts[i]] for i in range(lo, hi)])
+        o = pts[0]
+        pu, pv = (pts - o) @ u, (pts - o) @ v
+        corners = [(pu.min(), pv.min()), (pu.max(), pv.min()), (pu.max(), pv.max()), (pu.min(), pv.max())]
+        poly = np.array([o + x * u + y * v for x, y in corners])
+        return poly, n, poly.mean(axis=0)
 
     def refuse(self, reason: int, count: int) -> None:
         self.stats.refused[REASONS[reason]] += int(count)
@@ -94,8 +147,10 @@ class Decider:
         n = nd.n
         dirs = self.dirl.direction if len(self.dirl) else np.zeros((1, 3))
         half = self.dirl.half_angle if len(self.dirl) else np.zeros(1)
+        rpoly, rnv, rnormal, rcentre, diam = self.receivers(r)
         nodes, count, pmin = select_blockers(
-            np.ascontiguousarray(r, np.int64), np.ascontiguousarray(e, np.int64), nd.kind[:n], nd.lo[:n],
+            np.ascontiguousarray(r, np.int64), np.ascontiguousarray(e, np.int64), rpoly, rnv, rnormal,
+            rcentre, nd.kind[:n], nd.lo[:n],
             nd.hi[:n], nd.normal[:n], nd.centre[:n], nd.verts[:n], nd.nverts[:n], nd.area[:n], nd.first_child[:n],
             nd.n_children[:n], nd.patch_lo[:n], nd.patch_hi[:n], h.root, dirs, half,
             2.0 * h.diagonal_m, 1e-7 * h.diagonal_m)
@@ -103,17 +158,13 @@ class Decider:
         with np.errstate(divide="ignore", invalid="ignore"):
             g = np.where(pmin > 0, b_max / pmin, np.inf)
         g = np.where(b_max > 0, g, 0.0)
-        v = nd.verts[r]
-        diam = np.zeros(len(r))
-        for a in range(4):
-            for b in range(a + 1, 4):
-                diam = np.maximum(diam, np.linalg.norm(v[:, a] - v[:, b], axis=1))
         return g, diam, nodes, count
 
     def decide(self, r: np.ndarray, e: np.ndarray, f_hi: np.ndarray, b_src: np.ndarray,
                rho: np.ndarray, want_g: np.ndarray):
-        """(accepted mask (L,), plans for the accepted, g (L,), diameter (L,)); g is computed for
-        receivers of at least A_min and where ``want_g`` (else 0)."""
+        """(accepted (L,), plans for the accepted, g (L,), diameter (L,), retry (L,)); g is
+        computed for receivers of at least A_min and where ``want_g`` (else 0); ``retry`` marks
+        pairs refused only for their cost, whose smaller children deserve another try."""
         nd = self.h.nodes
         L = len(r)
         self.stats.candidates += L
@@ -121,13 +172,14 @@ class Decider:
         g = np.zeros(L)
         diam = np.zeros(L)
         plans: list[Plan] = []
+        retry = np.zeros(L, dtype=bool)
         if L == 0:
-            return accept, plans, g, diam
+            return accept, plans, g, diam, retry
         big_all = nd.area[r] >= self.p.a_min_m2
         self.refuse(R_SMALL, int((~big_all).sum()))
         idx = np.nonzero(big_all | want_g)[0]
         if len(idx) == 0:
-            return accept, plans, g, diam
+            return accept, plans, g, diam, retry
         gi, di, nodes, count = self.gradient(r[idx], e[idx], f_hi[idx], b_src[idx], rho[idx])
         g[idx], diam[idx] = gi, di
         big = big_all[idx]
@@ -153,11 +205,12 @@ class Decider:
             plan, reason = self._plan(int(r[li]), int(e[li]), nodes[j, :count[j]], n)
             if plan is None:
                 self.refuse(reason, 1)
+                retry[li] = reason in (R_TIME, R_PENUMBRA)
                 continue
             accept[li] = True
             plans.append(plan)
         self.stats.accepted += len(plans)
-        return accept, plans, g, diam
+        return accept, plans, g, diam, retry
 
     # ------------------------------------------------------------------ sub-blockers
     def source_of(self, e: int) -> Source:
@@ -168,14 +221,16 @@ class Decider:
         return Source(polys=nd.verts[e][None], nverts=nd.nverts[e:e + 1], values=np.ones(1),
                       centre=nd.centre[e], normal=nd.normal[e])
 
-    def blocker_triangles(self, r: int, e: int, nodes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def blocker_triangles(self, r: int, e: int, nodes: np.ndarray, rnormal: np.ndarray,
+                          rcentre: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """World triangles (m,3,3) of the blockers, clipped to lie in front of both ends, and the
         connected piece (component) each belongs to (m,)."""
         h = self.h
         nd = h.nodes
         n = nd.n
         dirs = self.dirl.direction if len(self.dirl) else np.zeros((1, 3))
-        pn = shaft_patches(r, e, np.ascontiguousarray(nodes, np.int64), nd.kind[:n], nd.lo[:n], nd.hi[:n],
+        pn = shaft_patches(r, e, rnormal, rcentre, np.ascontiguousarray(nodes, np.int64), nd.kind[:n],
+                           nd.lo[:n], nd.hi[:n],
                            nd.normal[:n], nd.centre[:n], nd.first_child[:n], nd.n_children[:n],
                            nd.patch_lo[:n], nd.patch_hi[:n], dirs, 2.0 * h.diagonal_m, 1e-7 * h.diagonal_m)
         if len(pn) == 0:
@@ -185,24 +240,25 @@ class Decider:
         tris = np.concatenate([v[:, [0, 1, 2]], v[quad][:, [0, 2, 3]]])
         comp = h.patches.component[nd.patch[np.concatenate([pn, pn[quad]])]].astype(np.int64)
         tol = 1e-6 * h.diagonal_m
-        planes = [np.append(nd.normal[r], nd.normal[r] @ nd.centre[r] + tol)]
+        planes = [np.append(rnormal, rnormal @ rcentre + tol)]
         if e >= 0:
             planes.append(np.append(nd.normal[e], nd.normal[e] @ nd.centre[e] + tol))
         out, idx = clip_triangles(np.ascontiguousarray(tris), np.array(planes))
         return out, comp[idx]
 
     def _plan(self, r: int, e: int, nodes: np.ndarray, n: int):
-        nd = self.h.nodes
-        tris, comp = self.blocker_triangles(r, e, nodes)
+        poly, nv, rnormal, rcentre, _ = self.receivers(np.array([r]))
+        poly, nv = poly[0], int(nv[0])
+        tris, comp = self.blocker_triangles(r, e, nodes, rnormal[0], rcentre[0])
         if len(tris) == 0:
             return None, R_NONE
         src = self.source_of(e)
-        frame = make_frame(src, nd.verts[r], int(nd.nverts[r]))
-        tris, comp = _in_shaft(frame, src, nd.verts[r, : nd.nverts[r]], tris, comp)
+        frame = make_frame(src, poly, nv)
+        tris, comp = _in_shaft(frame, src, poly[:nv], tris, comp)
         if len(tris) == 0:
             return None, R_NONE
         depth = frame.local(tris.reshape(-1, 3))[:, 2].reshape(-1, 3)
-        hr = frame.local(nd.verts[r, : nd.nverts[r]])[:, 2]
+        hr = frame.local(poly[:nv])[:, 2]
         if src.distant:
             s = 2.0 * np.tan(src.half_angle)
             floor = 0.0
@@ -249,11 +305,13 @@ class Decider:
             g_lo[k] = min(g_lo[k], g_lo.pop(k + 1))
             g_hi[k] = max(g_hi[k], g_hi.pop(k + 1))
         err = max(error(a, b) for a, b in zip(g_lo, g_hi))
+        if err > self.p.e_max_m:
+            return None, R_PENUMBRA
         pred = float(predicted_seconds(self.c_fft, n, len(groups)))
         if pred > self.p.t_max_s:
             return None, R_TIME
         subs = [tris[np.isin(inv, g)] for g in groups]
-        return Plan(r, e, n, subs, float(err), pred), None
+        return Plan(r, e, n, subs, poly, nv, float(err), pred), None
 
 def _in_shaft(frame, src: Source, recv: np.ndarray, tris: np.ndarray, comp: np.ndarray):
     """The blocker triangles clipped to the shaft: the convex hull of the receiver and the

@@ -105,10 +105,9 @@ class ConvTextures:
                 vals = b_node[leaves] @ lum if len(b_node) > leaves.max() else np.ones(len(leaves))
                 src.values = np.maximum(vals, 0.0) if np.any(vals > 0) else np.ones(len(leaves))
             from .mask import make_frame
-            frame = make_frame(src, nd.verts[p.recv], int(nd.nverts[p.recv]))
+            frame = make_frame(src, p.recv_poly, p.recv_nv)
             self.seconds_other += time.perf_counter() - t0
-            mask, times = shadow_mask(frame, src, nd.verts[p.recv], int(nd.nverts[p.recv]),
-                                      p.sub_blockers, p.n)
+            mask, times = shadow_mask(frame, src, p.recv_poly, p.recv_nv, p.sub_blockers, p.n)
             self.seconds_images += times.images_s
             self.seconds_fft += times.fft_s
             self.ffts += times.ffts
