@@ -317,8 +317,11 @@ class Refiner:
             # whole while a cluster emitter is opened down to the surfaces that can be sources.
             e_cl = np.zeros(len(r), dtype=bool)
             e_cl[e >= 0] = nd.kind[e[e >= 0]] == CLUSTER
+            # Only for light bright enough to pass the faint-shadow test: indirect sources keep the
+            # usual order (a receiver held whole gets their light through cluster links).
+            dp = self.decider.p
             hold = (e_cl & ~no_conv & (nd.kind[r] == CLUSTER) & self.decider.eligible_receiver(r)
-                    & (nd.area[r] >= self.decider.p.a_min_m2))
+                    & (nd.area[r] >= dp.a_min_m2) & (rho * b * f_hi >= dp.texel_step * dp.display_white))
             larger_r &= ~hold
         do_r = split & np.where(full_pair, sr_ok & ((geo >= emitter_term) | larger_r), larger_r)
         do_e = split & ~do_r & (area_e > 0) & np.where(full_pair, emitter_term > 0.5 * thr.eps_max, True)

@@ -20,7 +20,9 @@ and whose visibility is not proven full, in this order:
    connected piece (pieces are never split, as the seed never splits surfaces: the pieces of a
    cut solid would block the same ray twice), groups drawn each with its own plane. Groups are
    as many as needed for a largest penumbra-width error (over the group's and the receiver's
-   depth ranges) of at most ``E_max``, and at most ``max_sub_blockers``. Where E_max cannot be
+   depth ranges) of at most ``E_max``, and at most ``max_sub_blockers``. A piece narrower than
+   its penumbra (a chair leg) casts a shadow of contrast ~ width / penumbra, so its error is
+   weighted by that contrast (beyond the seed, which would refuse every floor under furniture). Where E_max cannot be
    reached (a tall object standing on the receiver: the seed's chair feet, whose shadows it
    shows with the wrong softness) the pair is refused ("penumbra error over E_max") and its
    children are tried again: E_max stays a bound, not a target;
@@ -292,19 +294,35 @@ class Decider:
         hi = np.full(len(ids), -np.inf)
         np.minimum.at(lo, inv, depth.min(axis=1))
         np.maximum.at(hi, inv, depth.max(axis=1))
+        # Each piece's width across the main direction (the smaller side of its projected box):
+        # a piece narrower than its penumbra casts a shadow of contrast ~ width / penumbra, and a
+        # wrong penumbra width costs only that fraction of the light (a chair leg, not a wall).
+        xy = frame.onto(frame.local(tris.reshape(-1, 3)), frame.h_r).reshape(-1, 3, 2)
+        x_lo = np.full((len(ids), 2), np.inf)
+        x_hi = np.full((len(ids), 2), -np.inf)
+        np.minimum.at(x_lo, inv, xy.min(axis=1))
+        np.maximum.at(x_hi, inv, xy.max(axis=1))
+        width_across = (x_hi - x_lo).min(axis=1)
+
+        def group_error(members, a, b):
+            wbar = max(float(width(0.5 * (a + b), hr_mid)), 1e-12)
+            contrast = min(1.0, float(width_across[members].max()) / wbar)
+            return error(a, b) * contrast
+
         order = np.argsort(0.5 * (lo + hi), kind="stable")
         groups = [[int(i)] for i in order]
         g_lo = [lo[i] for i in order]
         g_hi = [hi[i] for i in order]
         while len(groups) > 1:
-            merged = [error(min(g_lo[k], g_lo[k + 1]), max(g_hi[k], g_hi[k + 1])) for k in range(len(groups) - 1)]
+            merged = [group_error(groups[k] + groups[k + 1], min(g_lo[k], g_lo[k + 1]), max(g_hi[k], g_hi[k + 1]))
+                      for k in range(len(groups) - 1)]
             k = int(np.argmin(merged))
             if merged[k] > self.p.e_max_m and len(groups) <= self.p.max_sub_blockers:
                 break
             groups[k] += groups.pop(k + 1)
             g_lo[k] = min(g_lo[k], g_lo.pop(k + 1))
             g_hi[k] = max(g_hi[k], g_hi.pop(k + 1))
-        err = max(error(a, b) for a, b in zip(g_lo, g_hi))
+        err = max(group_error(g, a, b) for g, a, b in zip(groups, g_lo, g_hi))
         if err > self.p.e_max_m:
             return None, R_PENUMBRA
         pred = float(predicted_seconds(self.c_fft, n, len(groups)))
@@ -338,22 +356,29 @@ def _in_shaft(frame, src: Source, recv: np.ndarray, tris: np.ndarray, comp: np.n
         pts_s = src.polys[0, : src.nverts[0]]
         allp = np.concatenate([recv, pts_s])
         size = float(np.ptp(allp, axis=0).max())
+        # Candidate planes through an edge of one polygon and a vertex of the other; the hull's
+        # faces are those with both polygons on one side. Strictly inside (by 1e-6 of the size):
+        # surfaces lying on the hull's boundary (a box's walls around two of its faces) block
+        # nothing.
+        ea, eb, q = [], [], []
         for poly, other in ((recv, pts_s), (pts_s, recv)):
-            for i in range(len(poly)):
-                a, b = poly[i], poly[(i + 1) % len(poly)]
-                for q in other:
-                    nrm = np.cross(b - a, q - a)
-                    ln = np.linalg.norm(nrm)
-                    if ln <= 1e-12 * size * size:
-                        continue
-                    nrm /= ln
-                    dist = (allp - a) @ nrm
-                    # Strictly inside (by 1e-6 of the size): surfaces lying on the hull's
-                    # boundary (a box's walls around two of its faces) block nothing.
-                    if dist.min() >= -1e-9 * size:
-                        planes.append(np.append(nrm, nrm @ a + 1e-6 * size))
-                    elif dist.max() <= 1e-9 * size:
-                        planes.append(np.append(-nrm, -(nrm @ a) + 1e-6 * size))
+            k = len(poly)
+            a0 = np.repeat(poly, len(other), axis=0)
+            b0 = np.repeat(np.roll(poly, -1, axis=0), len(other), axis=0)
+            ea.append(a0), eb.append(b0), q.append(np.tile(other, (k, 1)))
+        a0, b0, q = np.concatenate(ea), np.concatenate(eb), np.concatenate(q)
+        nrm = np.cross(b0 - a0, q - a0)
+        ln = np.linalg.norm(nrm, axis=1)
+        ok = ln > 1e-12 * size * size
+        nrm = nrm[ok] / ln[ok, None]
+        a0 = a0[ok]
+        dist = np.einsum("pk,ak->pa", nrm, allp) - (nrm * a0).sum(axis=1)[:, None]
+        pos = dist.min(axis=1) >= -1e-9 * size
+        neg = ~pos & (dist.max(axis=1) <= 1e-9 * size)
+        off = (nrm * a0).sum(axis=1)
+        for m, sign in ((pos, 1.0), (neg, -1.0)):
+            for nn, oo in zip(sign * nrm[m], sign * off[m]):
+                planes.append(np.append(nn, oo + 1e-6 * size))
     if not planes:
         return tris, comp
     out, idx = clip_triangles(np.ascontiguousarray(tris), np.array(planes))
