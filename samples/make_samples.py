@@ -8,6 +8,9 @@ cornell_box.usda   The Cornell box (geometry from pablode/usd-assets "cornell-bo
                    McGuire radiance (17, 12, 4). Each block is one connected mesh.
 occluder_floor.usda  A 2 m floor, a 0.5 m square occluder 0.5 m above it and a 0.5 m RectLight at
                    1.5 m: one soft shadow with umbra and penumbra.
+office.usda        The furnished office of texvis_bake.bench.office (8 x 6 x 3 m, 11k triangles:
+                   tiled floor, desks, chairs, monitors, a shelf, a cabinet) under two 1.2 x 0.6 m
+                   RectLights: shadows of every sharpness, for convolution links. Meters.
 """
 from __future__ import annotations
 
@@ -129,8 +132,54 @@ def occluder_floor(path: Path) -> None:
     stage.GetRootLayer().Save()
 
 
+def office(path: Path) -> None:
+    import sys
+
+    sys.path.insert(0, str(HERE.parent))
+    from texvis_bake.bench.office import MATERIALS as OFFICE_MATERIALS
+    from texvis_bake.bench.office import office_parts
+
+    stage = Usd.Stage.CreateNew(str(path))
+    stage.SetMetadata("comment", "A furnished office (texvis_bake.bench.office) under two RectLights. Meters.")
+    UsdGeom.SetStageMetersPerUnit(stage, 1.0)
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+    root = "/office"
+    stage.SetDefaultPrim(UsdGeom.Xform.Define(stage, root).GetPrim())
+    mats = {k: _material(stage, root, k, v) for k, v in OFFICE_MATERIALS.items()}
+    for name, quads, mat in office_parts():
+        prim = f"{root}/" + name.replace("/", "_")
+        if mat == "light":
+            q = quads[0]
+            centre = q.mean(axis=0)
+            light = UsdLux.RectLight.Define(stage, prim)
+            light.CreateWidthAttr(float(np.linalg.norm(q[1] - q[0])))
+            light.CreateHeightAttr(float(np.linalg.norm(q[3] - q[0])))
+            light.CreateIntensityAttr(40.0)
+            xf = UsdGeom.Xformable(light)
+            xf.AddTranslateOp().Set(Gf.Vec3d(*centre))
+            xf.AddRotateXOp().Set(-90.0)
+            continue
+        pts = quads.reshape(-1, 3)
+        mesh = UsdGeom.Mesh.Define(stage, prim)
+        mesh.CreatePointsAttr([Gf.Vec3f(*p) for p in pts])
+        mesh.CreateFaceVertexCountsAttr([4] * len(quads))
+        mesh.CreateFaceVertexIndicesAttr(list(range(len(pts))))
+        mesh.CreateSubdivisionSchemeAttr("none")
+        UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim()).Bind(mats[mat])
+    cam = UsdGeom.Camera.Define(stage, f"{root}/camera")
+    cam.CreateFocalLengthAttr(18.0)
+    cam.CreateHorizontalApertureAttr(25.0)
+    cam.CreateVerticalApertureAttr(18.0)
+    cam.CreateClippingRangeAttr(Gf.Vec2f(0.05, 100.0))
+    cxf = UsdGeom.Xformable(cam)
+    cxf.AddTranslateOp().Set(Gf.Vec3d(4.0, 2.2, 6.8))
+    cxf.AddRotateXOp().Set(-20.0)
+    stage.GetRootLayer().Save()
+
+
 if __name__ == "__main__":
-    for fn, name in ((cornell, "cornell_box.usda"), (occluder_floor, "occluder_floor.usda")):
+    for fn, name in ((cornell, "cornell_box.usda"), (occluder_floor, "occluder_floor.usda"),
+                     (office, "office.usda")):
         out = HERE / name
         if out.exists():
             out.unlink()

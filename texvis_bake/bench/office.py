@@ -52,12 +52,14 @@ def office_parts(light_radiance: float = 40.0) -> list[tuple[str, np.ndarray, st
     return parts
 
 
+MATERIALS = {"floor": (0.45, 0.42, 0.38), "wall": (0.75, 0.75, 0.72), "desk": (0.55, 0.4, 0.25),
+             "metal": (0.3, 0.3, 0.32), "fabric": (0.25, 0.3, 0.45), "cabinet": (0.6, 0.62, 0.65)}
+
+
 def make_office(light_radiance: float = 40.0) -> Scene:
     b = SceneBuilder("<office>")
-    mats = {"floor": b.material("floor", (0.45, 0.42, 0.38)), "wall": b.material("wall", (0.75, 0.75, 0.72)),
-            "desk": b.material("desk", (0.55, 0.4, 0.25)), "metal": b.material("metal", (0.3, 0.3, 0.32)),
-            "fabric": b.material("fabric", (0.25, 0.3, 0.45)), "cabinet": b.material("cabinet", (0.6, 0.62, 0.65)),
-            "light": b.material("light", (0, 0, 0), radiometry.exitance_from_radiance(np.full(3, light_radiance)))}
+    mats = {k: b.material(k, v) for k, v in MATERIALS.items()}
+    mats["light"] = b.material("light", (0, 0, 0), radiometry.exitance_from_radiance(np.full(3, light_radiance)))
     for name, quads, mat in office_parts(light_radiance):
         _add_quads(b, name, quads, mats[mat], is_light=mat == "light")
     return b.build()
