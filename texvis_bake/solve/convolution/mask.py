@@ -317,9 +317,7 @@ def shadow_mask(frame: Frame, source: Source, recv_poly: np.ndarray, recv_nv: in
             # Mask texel j of sub-blocker i sits at receiver coordinate r_lo - rho_i + rho_i * j.
             cx = (centres[0] - (r_lo[0] - rho_i)) / rho_i
             cy = (centres[1] - (r_lo[1] - rho_i)) / rho_i
-            ix, iy = np.meshgrid(cx, cy, indexing="ij")
-            coords = [ix.ravel(), iy.ravel()]
-            res = [map_coordinates(o, coords, order=1, mode="nearest").reshape(nxy) for o in occl]
+            res = [_resample(o, cx, cy) for o in occl]
             vis = np.clip(1.0 - res[0], 0.0, 1.0)
             if first_order:
                 for a in range(2):
@@ -333,6 +331,19 @@ def shadow_mask(frame: Frame, source: Source, recv_poly: np.ndarray, recv_nv: in
     mask.v = np.clip(v0, 0.0, 1.0).astype(np.float32)
     mask.w = w.astype(np.float32) if first_order else None
     return mask, times
+
+
+def _resample(img: np.ndarray, cx: np.ndarray, cy: np.ndarray) -> np.ndarray:
+    """Bilinear samples (len(cx), len(cy)) of ``img`` at the grid cx x cy (texel units,
+    clamped at the edges): the grids are axis-aligned, so two 1D passes do it."""
+    def axis(c, n):
+        c = np.clip(c, 0.0, n - 1.0)
+        i0 = np.minimum(np.floor(c).astype(np.int64), max(n - 2, 0))
+        return i0, np.minimum(i0 + 1, n - 1), c - i0
+    x0, x1, fx = axis(cx, img.shape[0])
+    y0, y1, fy = axis(cy, img.shape[1])
+    rows = img[x0] * (1.0 - fx)[:, None] + img[x1] * fx[:, None]
+    return rows[:, y0] * (1.0 - fy)[None, :] + rows[:, y1] * fy[None, :]
 
 
 def _source_triangles(frame: Frame, source: Source) -> tuple[np.ndarray, np.ndarray]:
