@@ -210,3 +210,63 @@ def test_no_convolution_switch_and_report(samples_dir, tmp_path):
     assert main(["bake", str(samples_dir / "occluder_floor.usda"), "-o", str(tmp_path / "p.usda"),
                  "--report", str(rep2), "--no-convolution", "-q"]) == 0
     assert json.loads(rep2.read_text())["effects"]["convolution"]["links"] == 0
+
+
+def test_vertex_output_shows_the_texture_shadow(samples_dir):
+    from texvis_bake.bake.vertex_colors import bake_vertex_colors
+    from texvis_bake.io import read_scene
+
+    sol = _solve(read_scene(samples_dir / "occluder_floor.usda"))
+    floor = next(m for m in bake_vertex_colors(sol).meshes if m.name.endswith("floor"))
+    # The floor is one patch lit through a texture: its output mesh is refined for display.
+    assert len(floor.points) > 1000
+    x, z = floor.points[:, 0], floor.points[:, 2]
+    b = floor.radiosity.mean(axis=1)
+    umbra = (np.abs(x) < 0.15) & (np.abs(z) < 0.15)
+    lit = (np.abs(x) < 0.3) & (np.abs(z) > 0.7)
+    assert umbra.any() and lit.any()
+    assert b[umbra].max() < 0.15 * b[lit].mean()
+
+
+def test_distant_light_convolution_link():
+    from texvis_bake.scene import SceneBuilder
+
+    b = SceneBuilder("<sun>")
+    grey = b.material("grey", (0.5, 0.5, 0.5))
+    _quad_mesh(b, "floor", [_plate(0, 0, 1.0, 0.0)], grey)
+    _quad_mesh(b, "plate", [_plate(0.0, 0.0, 0.3, 0.6)], grey, double_sided=True)
+    b.add_directional("sun", (0.3, -1.0, 0.1), (100.0, 100.0, 100.0), np.radians(2.0))
+    scene = b.build()
+    sol = _solve(scene)
+    assert any(lk.emit < 0 for lk in sol.textures.links)
+    # Floor points near the shadow's edge (offset by the light's slope, 4 cm penumbra).
+    from texvis_bake.reference import ReferenceEstimator, sample_surface_points
+    from texvis_bake.solve.exposure import luminance
+
+    tri, bary = sample_surface_points(scene, 4000, seed=3, tri_mask=scene.tri_object == 0)
+    p = np.einsum("ij,ijk->ik", bary, scene.positions[scene.triangles[tri]])
+    cx, cz = 0.6 * 0.3, 0.6 * 0.1
+    edge = np.maximum(np.abs(p[:, 0] - cx), np.abs(p[:, 2] - cz))
+    near = np.abs(edge - 0.3) < 0.05
+    ref = luminance(ReferenceEstimator(scene, sol.prepared.rays).radiosity(tri[near], bary[near], samples=64,
+                                                                          seed=1).radiosity)
+    err = np.abs(luminance(sol.evaluate(tri[near], bary[near])) - ref) / sol.params.display_white_w_m2
+    plain = _solve(scene, no_convolution=True)
+    err_plain = np.abs(luminance(plain.evaluate(tri[near], bary[near])) - ref) / plain.params.display_white_w_m2
+    assert near.sum() > 100
+    assert err.mean() <= 0.03 and err.mean() < err_plain.mean(), (err.mean(), err_plain.mean())
+
+
+def test_textures_follow_leaves_subdivided_later(samples_dir):
+    """Every leaf below a convolution link's receiver has its (link, leaf) entry after the
+    last pass, however the receiver was subdivided after the link was made."""
+    from texvis_bake.io import read_scene
+    from texvis_bake.solve.convolution.textures import _leaves_below
+
+    sol = _solve(read_scene(samples_dir / "occluder_floor.usda"), refine_passes=4)
+    tex = sol.textures
+    for i, lk in enumerate(tex.links):
+        _, leaves = _leaves_below(sol.hierarchy, np.array([lk.recv]))
+        have = tex.entry_leaf[tex.entry_link == i]
+        assert set(leaves.tolist()) == set(have.tolist())
+        assert len(leaves) >= 1

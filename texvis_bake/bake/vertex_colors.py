@@ -1,7 +1,9 @@
 """Bake stage (vertex form): each object's leaf elements as a mesh with per-vertex radiosity.
 
 The mesh is the solver's final subdivision (front sides), with vertices shared inside a smoothing
-group so that viewers interpolate smoothly. Radiosity at each vertex comes from
+group so that viewers interpolate smoothly. Leaves carrying radiosity textures (convolution
+links) are split further for output, down to about their display grid (seed §6.2.2), so that
+the shadow a texture holds shows in per-vertex colours. Radiosity at each vertex comes from
 ``Solution.evaluate`` — the only read-out of the answer.
 """
 from __future__ import annotations
@@ -10,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..prepare.elements import child_polygons
 from ..prepare.hierarchy import ELEMENT
 from ..solve.solution import Solution
 
@@ -95,11 +98,11 @@ def bake_vertex_colors(solution: Solution) -> VertexBake:
         ids = leaf[bounds[o]:bounds[o + 1]]
         if len(ids) == 0:
             continue
-        nv = nd.nverts[ids].astype(np.int64)
+        polys, nv, patch_of = _display_polygons(solution, ids)
         valid = np.arange(4)[None, :] < nv[:, None]
-        corners = nd.verts[ids][valid]                          # (c,3)
-        group = np.repeat(pt.smooth_group[nd.patch[ids]], nv)
-        patch = np.repeat(nd.patch[ids], nv)
+        corners = polys[valid]                                  # (c,3)
+        group = np.repeat(pt.smooth_group[patch_of], nv)
+        patch = np.repeat(patch_of, nv)
         key = np.column_stack([group, np.round(corners / scale).astype(np.int64)])
         uniq, first, inv = np.unique(key, axis=0, return_index=True, return_inverse=True)
         inv = inv.reshape(-1)
@@ -111,3 +114,28 @@ def bake_vertex_colors(solution: Solution) -> VertexBake:
                                 rad, ds))
         del uniq
     return VertexBake(meshes, solution.params.display_white_w_m2)
+
+
+def _display_polygons(solution: Solution, ids: np.ndarray):
+    """Polygons (k,4,3), vertex counts (k,) and patches (k,) to output for leaves ``ids``: each
+    leaf as is, or split into 4^L pieces where it carries a texture whose display grid is g x g
+    (L = ceil(log2 g), at most 5)."""
+    nd = solution.hierarchy.nodes
+    polys, nv, patch = nd.verts[ids], nd.nverts[ids].astype(np.int64), nd.patch[ids]
+    tex = solution.textures
+    if tex is None or not len(tex) or not len(tex.entry_leaf):
+        return polys, nv, patch
+    level = np.zeros(nd.n, dtype=np.int64)
+    g = np.asarray(tex.grid_sizes, dtype=np.float64)
+    np.maximum.at(level, tex.entry_leaf, np.minimum(np.ceil(np.log2(np.maximum(g, 1.0))), 5).astype(np.int64))
+    lv = level[ids]
+    for _ in range(int(lv.max(initial=0))):
+        split = lv > 0
+        if not np.any(split):
+            break
+        kids = child_polygons(polys[split], nv[split]).reshape(-1, 4, 3)
+        polys = np.concatenate([polys[~split], kids])
+        nv = np.concatenate([nv[~split], np.repeat(nv[split], 4)])
+        patch = np.concatenate([patch[~split], np.repeat(patch[split], 4)])
+        lv = np.concatenate([lv[~split], np.repeat(lv[split] - 1, 4)])
+    return polys, nv, patch
