@@ -26,7 +26,10 @@ and whose visibility is not proven full, in this order:
    reached (a tall object standing on the receiver: the seed's chair feet, whose shadows it
    shows with the wrong softness) the pair is refused ("penumbra error over E_max") and its
    children are tried again: E_max stays a bound, not a target;
-6. predicted time C (2 + 2N) n^2 log2(n)^2 <= ``t_max`` ("over t_max").
+6. predicted time C (2 + 2N) n^2 log2(n)^2 <= ``t_max`` ("over t_max");
+7. (checked before 5) R faces the main direction within 60 degrees ("receiver oblique"): a
+   receiver seen at a grazing angle projects onto a sliver of the mask plane, its texels
+   stretched along it (measured: shadows under a shelf lost on the wall below a ceiling patch).
 
 Pairs refused for 5 or 6 are tried again on their children (smaller receivers see fewer
 blockers and need smaller textures); other refusals hold for the children too. Pairs failing 3
@@ -46,8 +49,11 @@ from .cost import fft_cost_constant, predicted_seconds
 from .mask import Source, make_frame
 
 REASONS = ("energy below eps", "receiver small", "no blockers", "shadow smooth",
-           "penumbra error over E_max", "over t_max")
-R_ENERGY, R_SMALL, R_NONE, R_SMOOTH, R_PENUMBRA, R_TIME = range(6)
+           "penumbra error over E_max", "over t_max", "receiver oblique")
+R_ENERGY, R_SMALL, R_NONE, R_SMOOTH, R_PENUMBRA, R_TIME, R_OBLIQUE = range(7)
+# A receiver seen at a grazing angle from the source projects onto a sliver of the mask plane
+# (a wall under a ceiling patch next to it): its texels would stretch along the wall.
+MIN_FACING_COS = 0.5
 N_MIN, N_MAX = 16, 512
 
 
@@ -131,7 +137,7 @@ class Decider:
         u = np.cross(n, a)
         u /= np.linalg.norm(u)
         v = np.cross(n, u)
-        pts = np.concatenate([pt.verts[i, : pt.nverts[i]] for i in range(lo, hi)])
+        pts = pt.verts[lo:hi].reshape(-1, 3)      # a triangle's 4th vertex repeats its 3rd
         o = pts[0]
         pu, pv = (pts - o) @ u, (pts - o) @ v
         corners = [(pu.min(), pv.min()), (pu.max(), pv.min()), (pu.max(), pv.max()), (pu.min(), pv.max())]
@@ -256,6 +262,8 @@ class Decider:
             return None, R_NONE
         src = self.source_of(e)
         frame = make_frame(src, poly, nv)
+        if abs(float(frame.axes[2] @ rnormal[0])) < MIN_FACING_COS:
+            return None, R_OBLIQUE
         tris, comp = _in_shaft(frame, src, poly[:nv], tris, comp)
         if len(tris) == 0:
             return None, R_NONE
