@@ -100,7 +100,8 @@ def main(argv: list[str] | None = None) -> int:
             if args.name == "shadows":
                 from .bench import shadows
 
-                shadows.print_shadows(shadows.shadows())
+                for name in ("office", "occluder"):
+                    shadows.print_shadows(shadows.shadows(name))
                 return 0
             from .bench import solve_scaling
 

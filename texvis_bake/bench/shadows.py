@@ -4,12 +4,12 @@
         one 256^2 convolution link (planar-parallel square source / blocker / receiver):
         median time of images + FFT + mask, and its error against the exact visibility.
 
-    texvis-bake bench shadows [--reference-samples 512]
-        the furnished office (:mod:`.office`: 11k triangles, 2 ceiling panels) baked with and
-        without convolution links against a converged Monte Carlo reference at penumbra points
-        (points whose light is partly blocked); then plain hierarchical radiosity with eps_max
-        and area_min lowered step by step until it reaches the convolution solve's shadow error,
-        and the ratio of the two times.
+    texvis-bake bench shadows
+        the furnished office (:mod:`.office`: 11k triangles, 2 ceiling panels), then the occluder
+        sample (one floating blocker), each baked with and without convolution links against a
+        converged Monte Carlo reference at penumbra points (points whose light is partly
+        blocked); then plain hierarchical radiosity with eps_max and area_min lowered step by
+        step until it reaches the convolution solve's shadow error, and the ratio of the times.
 
 Shadow error: mean |B - B_ref| / display white over the penumbra points (a point is in penumbra
 when between 5 % and 95 % of its unoccluded direct light is blocked, measured by 512 rays to the
@@ -90,14 +90,27 @@ def _solve(scene, cfg):
     return sol, time.perf_counter() - t0, prepared
 
 
-def shadows(reference_samples: int = 512, points: int = 6000, max_seconds: float = 240.0) -> dict:
+def _scene(name: str):
+    if name == "office":
+        from .office import make_office
+
+        return make_office(), "office (11,242 triangles, 2 area lights, furniture)"
+    from pathlib import Path
+
+    from ..io import read_scene
+
+    path = Path(__file__).resolve().parents[2] / "samples" / "occluder_floor.usda"
+    return read_scene(path), "occluder sample (a floating blocker over a floor, 1 area light)"
+
+
+def shadows(scene_name: str = "office", reference_samples: int = 512, points: int = 6000,
+            max_seconds: float = 240.0) -> dict:
     from ..config import SolverConfig
     from ..prepare import prepare
     from ..reference import ReferenceEstimator
     from ..solve.exposure import luminance
-    from .office import make_office
 
-    scene = make_office()
+    scene, label = _scene(scene_name)
     prepared = prepare(scene)
     tri, bary, frac = _penumbra_points(scene, prepared.rays, points)
     t0 = time.perf_counter()
@@ -119,7 +132,7 @@ def shadows(reference_samples: int = 512, points: int = 6000, max_seconds: float
                                                          if k in ("ffts", "texture_size", "sub_blockers")}}
     rows.append(conv)
     plain_runs = []
-    for f in (1, 2, 4, 8, 16, 32, 64):
+    for f in (1, 2, 4, 8, 16, 32, 64, 128):
         cfg = dataclasses.replace(SolverConfig(), no_convolution=True, eps_max=base.eps_max_w_m2 / f,
                                   area_min=base.area_min_m2 / f)
         sol, t, _ = _solve(scene, cfg)
@@ -138,7 +151,7 @@ def shadows(reference_samples: int = 512, points: int = 6000, max_seconds: float
             needed = float(np.exp(np.log(a["seconds"]) + s * np.log(b["seconds"] / a["seconds"])))
     if needed is None and plain_runs[0]["shadow_error"] <= conv["shadow_error"]:
         needed = plain_runs[0]["seconds"]
-    return {"scene": f"office ({scene.n_triangles} triangles, 2 area lights)",
+    return {"scene": label,
             "penumbra_points": int(len(tri)), "reference_samples": reference_samples,
             "reference_seconds": t_ref, "runs": rows, "plain_seconds_for_equal_error": needed,
             "speedup": (needed / t_conv) if needed else None,
