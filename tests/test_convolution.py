@@ -184,7 +184,7 @@ def test_lower_e_max_gives_more_sub_blockers_and_lower_error():
     # Plates at three heights: one plane for all of them draws every penumbra wrong.
     scene = _floor_scene(plates=[(-0.5, -0.4, 0.18, 0.25), (0.0, 0.45, 0.18, 0.8), (0.5, -0.3, 0.18, 1.35)])
     coarse = _solve(scene, e_max=10.0)
-    fine = _solve(scene, e_max=0.01)
+    fine = _solve(scene, e_max=0.1)
     sub = lambda s: max(lk.n_sub_blockers for lk in s.textures.links)  # noqa: E731
     assert len(coarse.textures) >= 1 and len(fine.textures) >= 1
     assert sub(fine) > sub(coarse)

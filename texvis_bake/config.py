@@ -72,7 +72,7 @@ class SolverConfig:
         0.05, "s", "Largest predicted FFT time C (2 + 2N) n^2 log2(n)^2 of one convolution link "
         "(seed t_max); C is measured once per machine.", minimum=0.0)
     max_sub_blockers: int = param(
-        8, "", "Most sub-blockers (slabs with their own plane) of one convolution link.",
+        16, "", "Most blocker planes of one convolution link (each one more image and its FFTs).",
         minimum=1, maximum=64)
     no_convolution: bool = param(
         False, "", "Plain hierarchical radiosity: shadows only from refined standard links "

@@ -16,16 +16,14 @@ and whose visibility is not proven full, in this order:
    of an umbra (measured on samples/occluder_floor.usda), so the solver passes
    step = 4 eps_max / display white: the rule that also stops standard refinement (below), so
    texels and elements obey the same error bound;
-5. sub-blockers: the blocker surfaces, clipped to the shaft between R and S, are grouped by
-   connected piece (pieces are never split, as the seed never splits surfaces: the pieces of a
-   cut solid would block the same ray twice), groups drawn each with its own plane. Groups are
-   as many as needed for a largest penumbra-width error (over the group's and the receiver's
-   depth ranges) of at most ``E_max``, and at most ``max_sub_blockers``. A piece narrower than
-   its penumbra (a chair leg) casts a shadow of contrast ~ width / penumbra, so its error is
-   weighted by that contrast (beyond the seed, which would refuse every floor under furniture). Where E_max cannot be
-   reached (a tall object standing on the receiver: the seed's chair feet, whose shadows it
-   shows with the wrong softness) the pair is refused ("penumbra error over E_max") and its
-   children are tried again: E_max stays a bound, not a target;
+5. blocker planes: the blocker surfaces, clipped to the shaft (the convex hull of R and S), are
+   drawn on planes through their depth range spaced evenly in penumbra width, as many as needed
+   (at most ``max_sub_blockers``) for each texel's silhouette edge to be within ``E_max`` (m) of
+   penumbra width of a plane, the receiver's own depth range included ("penumbra error over
+   E_max"); each texel then reads the planes at the depth of its nearest silhouette edge
+   (:func:`.mask._blend_layers`). The seed instead splits the blocker cluster into sub-blockers
+   of one plane each; that cannot draw a chair leg standing on the floor (the seed's "chair
+   feet"), whose penumbra grows from nothing at its foot;
 6. predicted time C (2 + 2N) n^2 log2(n)^2 <= ``t_max`` ("over t_max");
 7. (checked before 5) R faces the main direction within 60 degrees ("receiver oblique"): a
    receiver seen at a grazing angle projects onto a sliver of the mask plane, its texels
@@ -80,6 +78,7 @@ class Plan:
     recv_nv: int
     penumbra_error_m: float
     predicted_s: float
+    layers: list | None = None  # plane depths per sub-blocker (None: one plane at mid depth)
 
 
 @dataclass
@@ -286,58 +285,35 @@ class Decider:
 
         hr_lo, hr_hi = float(hr.min()), float(hr.max())
         hr_mid = 0.5 * (hr_lo + hr_hi)
-
-        def error(lo, hi):
-            """Largest penumbra-width error of one plane at mid depth for a group spanning
-            depths [lo, hi], over the receiver's depth range."""
-            wbar = width(0.5 * (lo + hi), hr_mid)
-            return float(max(abs(width(lo, hr_hi) - wbar), abs(width(hi, hr_lo) - wbar),
-                             abs(width(lo, hr_lo) - wbar), abs(width(hi, hr_hi) - wbar)))
-
-        # Sub-blockers: connected pieces, never split (a cut solid's pieces would block the same
-        # ray twice), grouped in depth order: adjacent groups merge while the merged error stays
-        # within E_max, and further (cheapest first) down to max_sub_blockers.
-        ids, inv = np.unique(comp, return_inverse=True)
-        lo = np.full(len(ids), np.inf)
-        hi = np.full(len(ids), -np.inf)
-        np.minimum.at(lo, inv, depth.min(axis=1))
-        np.maximum.at(hi, inv, depth.max(axis=1))
-        # Each piece's width across the main direction (the smaller side of its projected box):
-        # a piece narrower than its penumbra casts a shadow of contrast ~ width / penumbra, and a
-        # wrong penumbra width costs only that fraction of the light (a chair leg, not a wall).
-        xy = frame.onto(frame.local(tris.reshape(-1, 3)), frame.h_r).reshape(-1, 3, 2)
-        x_lo = np.full((len(ids), 2), np.inf)
-        x_hi = np.full((len(ids), 2), -np.inf)
-        np.minimum.at(x_lo, inv, xy.min(axis=1))
-        np.maximum.at(x_hi, inv, xy.max(axis=1))
-        width_across = (x_hi - x_lo).min(axis=1)
-
-        def group_error(members, a, b):
-            wbar = max(float(width(0.5 * (a + b), hr_mid)), 1e-12)
-            contrast = min(1.0, float(width_across[members].max()) / wbar)
-            return error(a, b) * contrast
-
-        order = np.argsort(0.5 * (lo + hi), kind="stable")
-        groups = [[int(i)] for i in order]
-        g_lo = [lo[i] for i in order]
-        g_hi = [hi[i] for i in order]
-        while len(groups) > 1:
-            merged = [group_error(groups[k] + groups[k + 1], min(g_lo[k], g_lo[k + 1]), max(g_hi[k], g_hi[k + 1]))
-                      for k in range(len(groups) - 1)]
-            k = int(np.argmin(merged))
-            if merged[k] > self.p.e_max_m and len(groups) <= self.p.max_sub_blockers:
-                break
-            groups[k] += groups.pop(k + 1)
-            g_lo[k] = min(g_lo[k], g_lo.pop(k + 1))
-            g_hi[k] = max(g_hi[k], g_hi.pop(k + 1))
-        err = max(group_error(g, a, b) for g, a, b in zip(groups, g_lo, g_hi))
-        if err > self.p.e_max_m:
+        b_lo, b_hi = float(depth.min()), float(depth.max())
+        if not src.distant:
+            b_lo, b_hi = max(b_lo, floor), max(b_hi, floor)
+        # The receiver's own depth range: one plane per receiver can only be right at its middle.
+        recv_err = max(float(abs(width(h_, r_) - width(h_, hr_mid))) for h_ in (b_lo, b_hi) for r_ in (hr_lo, hr_hi))
+        budget = self.p.e_max_m - recv_err
+        if budget <= 0:
             return None, R_PENUMBRA
-        pred = float(predicted_seconds(self.c_fft, n, len(groups)))
+        # Planes through the blockers' depth range, evenly spaced in penumbra width, so that a
+        # texel's silhouette edge is never more than half a step (<= budget) from a plane.
+        span = float(width(b_lo, hr_mid) - width(b_hi, hr_mid))
+        if span <= 2.0 * budget:
+            planes = np.array([0.5 * (b_lo + b_hi)])
+            err = 0.5 * span + recv_err
+        else:
+            k = int(np.ceil(span / (2.0 * budget))) + 1
+            if k > self.p.max_sub_blockers:
+                return None, R_PENUMBRA
+            if src.distant:
+                planes = np.linspace(b_lo, b_hi, k)
+            else:
+                planes = 1.0 / np.linspace(1.0 / b_lo, 1.0 / b_hi, k)   # w is linear in 1/h
+            err = 0.5 * span / (k - 1) + recv_err
+        pred = float(predicted_seconds(self.c_fft, n, len(planes)))
         if pred > self.p.t_max_s:
             return None, R_TIME
-        subs = [tris[np.isin(inv, g)] for g in groups]
-        return Plan(r, e, n, subs, poly, nv, float(err), pred), None
+        subs = [tris]
+        del comp
+        return Plan(r, e, n, subs, poly, nv, float(err), pred, [planes]), None
 
 def _in_shaft(frame, src: Source, recv: np.ndarray, tris: np.ndarray, comp: np.ndarray):
     """The blocker triangles clipped to the shaft: the convex hull of the receiver and the

@@ -17,6 +17,9 @@ coordinates, t = 1 and k = the blocker's height above the receiver.
 
 Sub-blockers (each with its own plane) give one occlusion image each; the mask is the product of
 their visibilities, computed with the source transforms made once (:class:`..fft.Correlator`).
+A *layered* sub-blocker is drawn on several planes and each texel reads them at the depth of its
+nearest silhouette edge (:func:`_blend_layers`): a spatially varying penumbra from a few
+convolutions.
 Where a sub-blocker's penumbra is narrower than half a texel the kernel is below pixel size: its
 visibility is its coverage image (no FFT).
 
@@ -37,7 +40,7 @@ import numpy as np
 from scipy.ndimage import map_coordinates
 
 from .fft import Correlator, padded_shape
-from .raster import coverage, disk_image, value_image
+from .raster import coverage, depth_image, disk_image, value_image
 
 FFT_SIDE_CAP = 2  # a sub-blocker's image is at most this many times the texture's side
 
@@ -208,11 +211,13 @@ def _source_plane_points(frame: Frame, source: Source, xy: np.ndarray) -> np.nda
 
 
 def shadow_mask(frame: Frame, source: Source, recv_poly: np.ndarray, recv_nv: int,
-                sub_blockers: list[np.ndarray], n: int,
-                irradiance_weighted: bool = True) -> tuple[ShadowMask, MaskTimes]:
+                sub_blockers: list[np.ndarray], n: int, irradiance_weighted: bool = True,
+                layers: list | None = None) -> tuple[ShadowMask, MaskTimes]:
     """The mask (about n x n texels over the receiver) for blockers given as world triangles,
     one (m,3,3) array per sub-blocker (already clipped to lie between source and receiver).
-    ``irradiance_weighted=False`` gives the seed's bare area fraction of the source."""
+    ``irradiance_weighted=False`` gives the seed's bare area fraction of the source.
+    ``layers[i]``: plane depths for sub-blocker i (None: one plane at the middle of its depth
+    range); several planes make it a layered sub-blocker (:func:`_blend_layers`)."""
     times = MaskTimes()
     t0 = time.perf_counter()
     recv = recv_poly[:recv_nv]
@@ -224,37 +229,48 @@ def shadow_mask(frame: Frame, source: Source, recv_poly: np.ndarray, recv_nv: in
     grid = r_lo                         # texel centres at grid + pix * k
     s_lo, s_hi = source_extent(frame, source)
     s_size = float((s_hi - s_lo).max())
-    blockers = [b.reshape(-1, 3, 3) for b in sub_blockers if len(b)]
-    times.sub_blockers = len(blockers)
+    keep = [i for i, b in enumerate(sub_blockers) if len(b)]
+    blockers = [sub_blockers[i].reshape(-1, 3, 3) for i in keep]
+    layers = None if layers is None else [layers[i] for i in keep]
     mask = ShadowMask(frame, grid, pix, np.ones(nxy, np.float32))
     if not blockers:
         times.images_s += time.perf_counter() - t0
         return mask, times
     local = [frame.local(b.reshape(-1, 3)).reshape(-1, 3, 3) for b in blockers]
-    h_b = np.array([0.5 * (lc[..., 2].min() + lc[..., 2].max()) for lc in local])
+    # Layers: (sub-blocker, plane depth). One plane at the middle of the sub-blocker's depth
+    # range, or the planes the caller asks for (a layered sub-blocker, see _blend_layers).
+    layer_of, layer_h = [], []
+    for i, lc in enumerate(local):
+        hs = None if layers is None or layers[i] is None else np.asarray(layers[i], dtype=np.float64)
+        if hs is None or len(hs) == 0:
+            hs = np.array([0.5 * (lc[..., 2].min() + lc[..., 2].max())])
+        layer_of += [i] * len(hs)
+        layer_h += list(hs)
+    layer_of = np.array(layer_of)
+    h_b = np.array(layer_h)
     if frame.distant:
-        t = np.ones(len(local))
+        t = np.ones(len(h_b))
         k = np.maximum(frame.h_r - h_b, 0.0)     # height above the receiver (x tangent units)
     else:
         h_b = np.clip(h_b, 1e-6 * frame.h_r, frame.h_r)
         t, k = frame.scales(h_b)
+    times.sub_blockers = len(h_b)
     penumbra = s_size * k / t            # width on the receiver plane
     conv = penumbra >= 0.5 * pix
-    v0 = np.ones(nxy)
-    w = np.zeros((2,) + nxy)
     centres = [grid[a] + pix * np.arange(nxy[a]) for a in range(2)]
-    # Sharp sub-blockers: coverage on the receiver's own grid, scaled into their plane.
-    for i in np.nonzero(~conv)[0]:
-        q = frame.onto(local[i].reshape(-1, 3), h_b[i]).reshape(-1, 3, 2)
-        origin = t[i] * (grid - 0.5 * pix)
-        vis = 1.0 - coverage((q - origin) / (t[i] * pix), nxy)
-        w *= vis
-        v0 *= vis
+    # Per layer: visibility and the two first-order occlusion moments on the receiver's grid.
+    res_vis = [None] * len(h_b)
+    res_w = [None] * len(h_b)
+    for j in np.nonzero(~conv)[0]:
+        # Sharp layers: coverage on the receiver's own grid, scaled into their plane.
+        q = frame.onto(local[layer_of[j]].reshape(-1, 3), h_b[j]).reshape(-1, 3, 2)
+        origin = t[j] * (grid - 0.5 * pix)
+        res_vis[j] = 1.0 - coverage((q - origin) / (t[j] * pix), nxy)
     first_order = False
     if np.any(conv):
-        # Source image: m_s texels across the source, so that every sub-blocker's penumbra is
+        # Source image: m_s texels across the source, so that every layer's penumbra is
         # resolved by m_s of its own texels, the largest at least at texture resolution, and no
-        # sub-blocker image exceeds FFT_SIDE_CAP times the texture side.
+        # layer's image exceeds FFT_SIDE_CAP times the texture side.
         p_c = penumbra[conv]
         m_s = int(np.ceil(p_c.max() / pix))
         m_cap = int(np.floor(FFT_SIDE_CAP * n * p_c.min() / r_size))
@@ -292,45 +308,97 @@ def shadow_mask(frame: Frame, source: Source, recv_poly: np.ndarray, recv_nv: in
             mask.source_tangents = tang - x_pt
             mask.recv_centre, mask.recv_normal = rc, rn
         sizes, plans = [], []
-        for i in np.nonzero(conv)[0]:
-            h_i = k[i] * h_s                     # blocker-plane texel
-            rho_i = h_i / t[i]                   # that texel on the receiver plane
-            n_i = np.ceil((r_hi - r_lo) / rho_i).astype(int) + 2
-            sizes.append(tuple(n_i + m_xy - 1))
-            plans.append((i, h_i, rho_i, n_i))
+        for j in np.nonzero(conv)[0]:
+            h_j = k[j] * h_s                     # blocker-plane texel
+            rho_j = h_j / t[j]                   # that texel on the receiver plane
+            n_j = np.ceil((r_hi - r_lo) / rho_j).astype(int) + 2
+            sizes.append(tuple(n_j + m_xy - 1))
+            plans.append((j, h_j, rho_j, n_j))
         shape = padded_shape(sizes)
         times.images_s += time.perf_counter() - t0
         t1 = time.perf_counter()
         corr = Correlator(kernels, shape)
         times.fft_s += time.perf_counter() - t1
-        for (i, h_i, rho_i, n_i), size in zip(plans, sizes):
+        for (j, h_j, rho_j, n_j), size in zip(plans, sizes):
             t0 = time.perf_counter()
-            q0 = t[i] * (r_lo - rho_i)           # blocker-plane coordinate of mask texel 0's centre
-            b_origin = q0 + k[i] * s_lo          # lower corner of blocker texel 0
-            q = frame.onto(local[i].reshape(-1, 3), h_b[i]).reshape(-1, 3, 2)
-            img = coverage((q - b_origin) / h_i, size)
+            q0 = t[j] * (r_lo - rho_j)           # blocker-plane coordinate of mask texel 0's centre
+            b_origin = q0 + k[j] * s_lo          # lower corner of blocker texel 0
+            q = frame.onto(local[layer_of[j]].reshape(-1, 3), h_b[j]).reshape(-1, 3, 2)
+            img = coverage((q - b_origin) / h_j, size)
             times.images_s += time.perf_counter() - t0
             t1 = time.perf_counter()
-            occl = corr.correlate(img, tuple(n_i))
+            occl = corr.correlate(img, tuple(n_j))
             times.fft_s += time.perf_counter() - t1
             t0 = time.perf_counter()
-            # Mask texel j of sub-blocker i sits at receiver coordinate r_lo - rho_i + rho_i * j.
-            cx = (centres[0] - (r_lo[0] - rho_i)) / rho_i
-            cy = (centres[1] - (r_lo[1] - rho_i)) / rho_i
+            # Mask texel j of the layer sits at receiver coordinate r_lo - rho_j + rho_j * j.
+            cx = (centres[0] - (r_lo[0] - rho_j)) / rho_j
+            cy = (centres[1] - (r_lo[1] - rho_j)) / rho_j
             res = [_resample(o, cx, cy) for o in occl]
-            vis = np.clip(1.0 - res[0], 0.0, 1.0)
+            res_vis[j] = np.clip(1.0 - res[0], 0.0, 1.0)
             if first_order:
-                for a in range(2):
-                    w[a] = w[a] * vis + res[1 + a] * v0
-            v0 = v0 * vis
+                res_w[j] = np.stack(res[1:3])
             times.images_s += time.perf_counter() - t0
         times.ffts = corr.ffts
         times.fft_side = int(max(shape))
-    else:
-        times.images_s += time.perf_counter() - t0
+    t0 = time.perf_counter()
+    if first_order:
+        res_w = [np.zeros((2,) + nxy) if r is None else r for r in res_w]
+    v0 = np.ones(nxy)
+    w = np.zeros((2,) + nxy)
+    for i in range(len(local)):
+        js = np.nonzero(layer_of == i)[0]
+        if len(js) == 1:
+            vis, o1 = res_vis[js[0]], res_w[js[0]]
+        else:
+            vis, o1 = _blend_layers(frame, local[i], h_b[js], [res_vis[j] for j in js],
+                                    [res_w[j] for j in js], grid, pix, nxy)
+        if first_order:
+            w = w * vis + (o1 if o1 is not None else 0.0) * v0
+        v0 = v0 * vis
+    times.images_s += time.perf_counter() - t0
     mask.v = np.clip(v0, 0.0, 1.0).astype(np.float32)
     mask.w = w.astype(np.float32) if first_order else None
     return mask, times
+
+
+def _blend_layers(frame: Frame, local: np.ndarray, planes: np.ndarray, vis: list, o1: list,
+                  grid: np.ndarray, pix: float, nxy: tuple):
+    """One sub-blocker drawn on several planes: each texel takes the plane at the depth of the
+    blocker's silhouette edge nearest to it (seen from the source centre), interpolated between
+    the two planes around it. A leg standing on the floor then casts a penumbra that is sharp
+    at its foot and widens along its shadow: a spatially varying kernel from a few convolutions."""
+    from scipy.ndimage import distance_transform_edt
+
+    q = frame.onto(local.reshape(-1, 3), frame.h_r).reshape(-1, 3, 2)
+    depth = depth_image((q - (grid - 0.5 * pix)) / pix, local[..., 2], nxy)
+    covered = np.isfinite(depth)
+    if not covered.any():
+        return vis[0], o1[0]
+    edge = covered.copy()
+    inner = covered.copy()
+    inner[1:] &= covered[:-1]
+    inner[:-1] &= covered[1:]
+    inner[:, 1:] &= covered[:, :-1]
+    inner[:, :-1] &= covered[:, 1:]
+    edge &= ~inner
+    if not edge.any():
+        edge = covered
+    idx = distance_transform_edt(~edge, return_distances=False, return_indices=True)
+    h_here = depth[idx[0], idx[1]]
+    order = np.argsort(planes)
+    hp = planes[order]
+    pos = np.interp(h_here, hp, np.arange(len(hp)))         # fractional plane index per texel
+    lo = np.clip(np.floor(pos).astype(np.int64), 0, len(hp) - 1)
+    hi = np.minimum(lo + 1, len(hp) - 1)
+    f = pos - lo
+    v_stack = np.stack([vis[j] for j in order])
+    pick = lambda a, i: np.take_along_axis(a, i[None], axis=0)[0]  # noqa: E731
+    out_v = (1 - f) * pick(v_stack, lo) + f * pick(v_stack, hi)
+    out_w = None
+    if o1[0] is not None:
+        w_stack = np.stack([o1[j] for j in order])               # (K,2,nx,ny)
+        out_w = np.stack([(1 - f) * pick(w_stack[:, a], lo) + f * pick(w_stack[:, a], hi) for a in range(2)])
+    return out_v, out_w
 
 
 def _resample(img: np.ndarray, cx: np.ndarray, cy: np.ndarray) -> np.ndarray:

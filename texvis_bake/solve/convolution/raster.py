@@ -88,3 +88,44 @@ def disk_image(shape: tuple[int, int], centre_px: tuple[float, float], radius_px
     """Coverage (nx, ny) of a disk (the image of a distant light's cone)."""
     return _disk(int(shape[0]), int(shape[1]), float(centre_px[0]), float(centre_px[1]),
                  float(radius_px), SUPERSAMPLE)
+
+
+@njit(cache=True)
+def _depth(tris, depths, nx, ny):
+    out = np.full((nx, ny), -np.inf)
+    for t in range(tris.shape[0]):
+        x0, y0 = tris[t, 0, 0], tris[t, 0, 1]
+        x1, y1 = tris[t, 1, 0], tris[t, 1, 1]
+        x2, y2 = tris[t, 2, 0], tris[t, 2, 1]
+        d0, d1, d2 = depths[t, 0], depths[t, 1], depths[t, 2]
+        area = (x1 - x0) * (y2 - y0) - (x2 - x0) * (y1 - y0)
+        if area == 0.0 or not np.isfinite(area):
+            continue
+        lo_x = max(int(np.floor(min(x0, x1, x2) - 0.5)), 0)
+        hi_x = min(int(np.ceil(max(x0, x1, x2) - 0.5)), nx - 1)
+        lo_y = max(int(np.floor(min(y0, y1, y2) - 0.5)), 0)
+        hi_y = min(int(np.ceil(max(y0, y1, y2) - 0.5)), ny - 1)
+        for ix in range(lo_x, hi_x + 1):
+            px = ix + 0.5
+            for iy in range(lo_y, hi_y + 1):
+                py = iy + 0.5
+                b0 = ((x1 - px) * (y2 - py) - (x2 - px) * (y1 - py)) / area
+                b1 = ((x2 - px) * (y0 - py) - (x0 - px) * (y2 - py)) / area
+                b2 = 1.0 - b0 - b1
+                if b0 >= 0.0 and b1 >= 0.0 and b2 >= 0.0:
+                    d = b0 * d0 + b1 * d1 + b2 * d2
+                    if d > out[ix, iy]:
+                        out[ix, iy] = d
+    for ix in range(nx):
+        for iy in range(ny):
+            if out[ix, iy] == -np.inf:
+                out[ix, iy] = np.nan
+    return out
+
+
+def depth_image(tris_px: np.ndarray, depths: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """Largest interpolated ``depths`` (k,3) of triangles (k,3,2) at each pixel centre (the
+    surface nearest the receiver), NaN where nothing covers it."""
+    tris = np.ascontiguousarray(tris_px, dtype=np.float64).reshape(-1, 3, 2)
+    d = np.ascontiguousarray(depths, dtype=np.float64).reshape(-1, 3)
+    return _depth(tris, d, int(shape[0]), int(shape[1]))

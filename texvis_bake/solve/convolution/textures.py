@@ -107,11 +107,12 @@ class ConvTextures:
             from .mask import make_frame
             frame = make_frame(src, p.recv_poly, p.recv_nv)
             self.seconds_other += time.perf_counter() - t0
-            mask, times = shadow_mask(frame, src, p.recv_poly, p.recv_nv, p.sub_blockers, p.n)
+            mask, times = shadow_mask(frame, src, p.recv_poly, p.recv_nv, p.sub_blockers, p.n,
+                                      layers=p.layers)
             self.seconds_images += times.images_s
             self.seconds_fft += times.fft_s
             self.ffts += times.ffts
-            self.links.append(ConvLink(p.recv, p.emit, mask, len(p.sub_blockers), p.penumbra_error_m,
+            self.links.append(ConvLink(p.recv, p.emit, mask, times.sub_blockers, p.penumbra_error_m,
                                        p.predicted_s, times))
 
     def rebuild_leaves(self, h: Hierarchy, dirl: Directional) -> None:
