@@ -277,37 +277,36 @@ class Decider:
             s = float((s_hi - s_lo).max())
             floor = 1e-3 * frame.h_r
 
-        def width(hb, hr_):
-            hb = np.asarray(hb, dtype=np.float64)
-            if src.distant:
-                return s * np.maximum(hr_ - hb, 0.0)
-            return s * np.maximum(hr_ - hb, 0.0) / np.maximum(hb, floor)
-
         hr_lo, hr_hi = float(hr.min()), float(hr.max())
-        hr_mid = 0.5 * (hr_lo + hr_hi)
         b_lo, b_hi = float(depth.min()), float(depth.max())
-        if not src.distant:
-            b_lo, b_hi = max(b_lo, floor), max(b_hi, floor)
-        # The receiver's own depth range: one plane per receiver can only be right at its middle.
-        recv_err = max(float(abs(width(h_, r_) - width(h_, hr_mid))) for h_ in (b_lo, b_hi) for r_ in (hr_lo, hr_hi))
-        budget = self.p.e_max_m - recv_err
-        if budget <= 0:
-            return None, R_PENUMBRA
-        # Planes through the blockers' depth range, evenly spaced in penumbra width, so that a
-        # texel's silhouette edge is never more than half a step (<= budget) from a plane.
-        span = float(width(b_lo, hr_mid) - width(b_hi, hr_mid))
-        if span <= 2.0 * budget:
-            planes = np.array([0.5 * (b_lo + b_hi)])
-            err = 0.5 * span + recv_err
+        # Planes evenly spaced in penumbra width, over the *effective* depths the texels will
+        # read (:func:`.mask._blend_layers`: the silhouette's depth corrected for the receiver
+        # point's own depth), so that none is more than half a step (<= E_max) from a plane.
+        h_r = frame.h_r
+        if src.distant:
+            c_lo = b_lo + h_r - hr_hi                  # effective depth range
+            c_hi = b_hi + h_r - hr_lo
+            c_hi = min(c_hi, h_r)
+            span = s * max(c_hi - c_lo, 0.0)
         else:
-            k = int(np.ceil(span / (2.0 * budget))) + 1
+            b_lo, b_hi = max(b_lo, floor), max(b_hi, floor)
+            # in u = 1/h, where the width on the mask plane, s (h_r u - 1), is linear
+            u_hi = 1.0 / b_lo + 1.0 / h_r - 1.0 / max(hr_hi, floor)
+            u_lo = max(1.0 / b_hi + 1.0 / h_r - 1.0 / max(hr_lo, floor), 1.0 / h_r)
+            span = s * h_r * max(u_hi - u_lo, 0.0)
+        if span <= 2.0 * self.p.e_max_m:
+            mid = 0.5 * (b_lo + b_hi)
+            planes = np.array([mid])
+            err = 0.5 * span
+        else:
+            k = int(np.ceil(span / (2.0 * self.p.e_max_m))) + 1
             if k > self.p.max_sub_blockers:
                 return None, R_PENUMBRA
             if src.distant:
-                planes = np.linspace(b_lo, b_hi, k)
+                planes = np.linspace(c_lo, c_hi, k)
             else:
-                planes = 1.0 / np.linspace(1.0 / b_lo, 1.0 / b_hi, k)   # w is linear in 1/h
-            err = 0.5 * span / (k - 1) + recv_err
+                planes = 1.0 / np.linspace(u_hi, u_lo, k)
+            err = 0.5 * span / (k - 1)
         pred = float(predicted_seconds(self.c_fft, n, len(planes)))
         if pred > self.p.t_max_s:
             return None, R_TIME

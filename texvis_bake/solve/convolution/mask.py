@@ -351,7 +351,8 @@ def shadow_mask(frame: Frame, source: Source, recv_poly: np.ndarray, recv_nv: in
             vis, o1 = res_vis[js[0]], res_w[js[0]]
         else:
             vis, o1 = _blend_layers(frame, local[i], h_b[js], [res_vis[j] for j in js],
-                                    [res_w[j] for j in js], grid, pix, nxy)
+                                    [res_w[j] for j in js], grid, pix, nxy, recv.mean(axis=0),
+                                    _recv_normal(recv))
         if first_order:
             w = w * vis + (o1 if o1 is not None else 0.0) * v0
         v0 = v0 * vis
@@ -362,11 +363,18 @@ def shadow_mask(frame: Frame, source: Source, recv_poly: np.ndarray, recv_nv: in
 
 
 def _blend_layers(frame: Frame, local: np.ndarray, planes: np.ndarray, vis: list, o1: list,
-                  grid: np.ndarray, pix: float, nxy: tuple):
-    """One sub-blocker drawn on several planes: each texel takes the plane at the depth of the
-    blocker's silhouette edge nearest to it (seen from the source centre), interpolated between
-    the two planes around it. A leg standing on the floor then casts a penumbra that is sharp
-    at its foot and widens along its shadow: a spatially varying kernel from a few convolutions."""
+                  grid: np.ndarray, pix: float, nxy: tuple, recv_centre: np.ndarray,
+                  recv_normal: np.ndarray):
+    """One sub-blocker drawn on several planes: each texel reads the planes at an *effective*
+    depth, interpolated between the two planes around it (linearly in penumbra width).
+
+    The effective depth is that of the blocker's silhouette edge nearest to the texel (seen from
+    the source centre, from a depth image and a distance transform), corrected for the receiver
+    point's own depth h_y: a blocker at h_b casts on y the width s (h_y - h_b) / h_b, which the
+    mask plane at h_r draws for a plane at 1/h' = 1/h_b + 1/h_r - 1/h_y (a distant light:
+    h' = h_b + h_r - h_y). So a leg standing on the floor casts a penumbra that is sharp at its
+    foot and widens along its shadow, and a receiver seen at a slant gets the width of its own
+    depth at every texel."""
     from scipy.ndimage import distance_transform_edt
 
     q = frame.onto(local.reshape(-1, 3), frame.h_r).reshape(-1, 3, 2)
@@ -374,22 +382,39 @@ def _blend_layers(frame: Frame, local: np.ndarray, planes: np.ndarray, vis: list
     covered = np.isfinite(depth)
     if not covered.any():
         return vis[0], o1[0]
-    edge = covered.copy()
     inner = covered.copy()
     inner[1:] &= covered[:-1]
     inner[:-1] &= covered[1:]
     inner[:, 1:] &= covered[:, :-1]
     inner[:, :-1] &= covered[:, 1:]
-    edge &= ~inner
+    edge = covered & ~inner
     if not edge.any():
         edge = covered
     idx = distance_transform_edt(~edge, return_distances=False, return_indices=True)
-    h_here = depth[idx[0], idx[1]]
-    order = np.argsort(planes)
-    hp = planes[order]
-    pos = np.interp(h_here, hp, np.arange(len(hp)))         # fractional plane index per texel
-    lo = np.clip(np.floor(pos).astype(np.int64), 0, len(hp) - 1)
-    hi = np.minimum(lo + 1, len(hp) - 1)
+    h_sil = depth[idx[0], idx[1]]
+    # Depth of the receiver point behind each texel (along the projection from the source).
+    e1, e2, d = frame.axes
+    cx = grid[0] + pix * np.arange(nxy[0])
+    cy = grid[1] + pix * np.arange(nxy[1])
+    gx, gy = np.meshgrid(cx, cy, indexing="ij")
+    n = np.asarray(recv_normal, dtype=np.float64)
+    rel = float(n @ (np.asarray(recv_centre, dtype=np.float64) - frame.origin))
+    if frame.distant:
+        den = float(n @ d)
+        h_y = (rel - gx * (n @ e1) - gy * (n @ e2)) / den if abs(den) > 1e-9 else np.full(gx.shape, frame.h_r)
+        coord = h_sil + frame.h_r - h_y
+        key = np.asarray(planes, dtype=np.float64)
+    else:
+        v_dot = gx * (n @ e1) + gy * (n @ e2) + frame.h_r * (n @ d)
+        lam = np.where(np.abs(v_dot) > 1e-12, rel / np.where(np.abs(v_dot) > 1e-12, v_dot, 1.0), 1.0)
+        h_y = np.clip(lam * frame.h_r, 1e-6 * frame.h_r, None)
+        coord = 1.0 / np.maximum(h_sil, 1e-9) + 1.0 / frame.h_r - 1.0 / h_y
+        key = 1.0 / np.asarray(planes, dtype=np.float64)
+    order = np.argsort(key)
+    kp = key[order]
+    pos = np.interp(coord, kp, np.arange(len(kp)))           # fractional plane index per texel
+    lo = np.clip(np.floor(pos).astype(np.int64), 0, len(kp) - 1)
+    hi = np.minimum(lo + 1, len(kp) - 1)
     f = pos - lo
     v_stack = np.stack([vis[j] for j in order])
     pick = lambda a, i: np.take_along_axis(a, i[None], axis=0)[0]  # noqa: E731
