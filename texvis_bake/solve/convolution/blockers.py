@@ -17,7 +17,7 @@ them to the space in front of both the receiver's and the source's planes.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from ..shaft import _behind, _outside, _shaft_lines
 
@@ -70,7 +70,7 @@ def _bound(x, lo, hi, o, d, hr_lo, hs_hi, s, distant, rlo, rhi, elo, ehi):
     return s * _box_distance(rlo, rhi, lo[x], hi[x]) / far
 
 
-@njit(cache=True)
+@njit(cache=True, parallel=True)
 def select_blockers(recv, emit, rpoly, rnv, rnormal, rcentre, kind, lo, hi, normal, centre, verts,
                     nverts, area, first_child, n_children, patch_lo, patch_hi, root, dir_direction,
                     dir_half, far, tol):
@@ -82,10 +82,10 @@ def select_blockers(recv, emit, rpoly, rnv, rnormal, rcentre, kind, lo, hi, norm
     out = np.full((L, MAX_BLOCKERS), -1, dtype=np.int64)
     count = np.zeros(L, dtype=np.int64)
     pmin = np.full(L, np.inf)
-    stack = np.empty(4096, dtype=np.int64)
-    ostack = np.empty(4096, dtype=np.int64)
-    lines = np.zeros((12, 5))
-    for li in range(L):
+    for li in prange(L):
+        stack = np.empty(1024, dtype=np.int64)
+        ostack = np.empty(1024, dtype=np.int64)
+        lines = np.zeros((12, 5))
         r = recv[li]
         e = emit[li]
         rlo = lo[r]

@@ -116,10 +116,7 @@ class Decider:
         normal = nd.normal[r].copy()
         centre = nd.centre[r].copy()
         for i in np.nonzero(nd.kind[r] == CLUSTER)[0]:
-            c = int(r[i])
-            if c not in self._outline:
-                self._outline[c] = self._cluster_outline(c)
-            poly[i], normal[i], centre[i] = self._outline[c]
+            poly[i], normal[i], centre[i] = self._cluster_outline(int(r[i]))
             nv[i] = 4
         diam = np.zeros(len(r))
         for a in range(4):
@@ -128,20 +125,9 @@ class Decider:
         return poly, nv, normal, centre, diam
 
     def _cluster_outline(self, c: int):
-        pt = self.h.patches
-        nd = self.h.nodes
-        lo, hi = nd.patch_lo[c], nd.patch_hi[c]
-        n = pt.normal[lo]
-        a = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-        u = np.cross(n, a)
-        u /= np.linalg.norm(u)
-        v = np.cross(n, u)
-        pts = pt.verts[lo:hi].reshape(-1, 3)      # a triangle's 4th vertex repeats its 3rd
-        o = pts[0]
-        pu, pv = (pts - o) @ u, (pts - o) @ v
-        corners = [(pu.min(), pv.min()), (pu.max(), pv.min()), (pu.max(), pv.max()), (pu.min(), pv.max())]
-        poly = np.array([o + x * u + y * v for x, y in corners])
-        return poly, n, poly.mean(axis=0)
+        if not self._outline:
+            self._outline = _planar_outlines(self.h)
+        return self._outline[c]
 
     def refuse(self, reason: int, count: int) -> None:
         self.stats.refused[REASONS[reason]] += int(count)
@@ -372,3 +358,31 @@ def _in_shaft(frame, src: Source, recv: np.ndarray, tris: np.ndarray, comp: np.n
     keep = area > 1e-10 * scale
     return out[keep], comp[idx][keep]
 
+
+
+def _planar_outlines(h: Hierarchy) -> dict:
+    """{cluster: (rectangle (4,3), normal (3,), centre (3,))} for every planar cluster: its box's
+    corners projected onto its plane, bounded in-plane (exact for axis-aligned planes, a
+    superset otherwise)."""
+    nd = h.nodes
+    pt = h.patches
+    if h.planar is None or not h.planar.any():
+        return {}
+    c = np.nonzero(h.planar)[0]
+    n = pt.normal[nd.patch_lo[c]]
+    a = np.where((np.abs(n[:, 0]) < 0.9)[:, None], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0])
+    u = np.cross(n, a)
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    v = np.cross(n, u)
+    o = pt.verts[nd.patch_lo[c], 0]
+    lo, hi = nd.lo[c], nd.hi[c]
+    bits = np.array([[i >> 2 & 1, i >> 1 & 1, i & 1] for i in range(8)], dtype=bool)
+    corners = np.where(bits[None], hi[:, None, :], lo[:, None, :])            # (k,8,3)
+    rel = corners - o[:, None, :]
+    pu = np.einsum("kij,kj->ki", rel, u)
+    pv = np.einsum("kij,kj->ki", rel, v)
+    rect_u = np.stack([pu.min(1), pu.max(1), pu.max(1), pu.min(1)], axis=1)
+    rect_v = np.stack([pv.min(1), pv.min(1), pv.max(1), pv.max(1)], axis=1)
+    poly = o[:, None, :] + rect_u[..., None] * u[:, None, :] + rect_v[..., None] * v[:, None, :]
+    centre = poly.mean(axis=1)
+    return {int(ci): (poly[i], n[i], centre[i]) for i, ci in enumerate(c)}

@@ -129,8 +129,19 @@ class ConvTextures:
         diam = np.linalg.norm(nd.hi[leaves] - nd.lo[leaves], axis=1)
         pix = np.array([lk.mask.pixel_m for lk in self.links])[owner]
         gsz = np.clip(np.ceil(diam / (2.0 * pix)), 2, GRID_MAX).astype(np.int64)
-        for g in np.unique(gsz):
-            sel = np.nonzero(gsz == g)[0]
+        # (link, leaf) pairs already in the table keep their mean: only new leaves are sampled.
+        todo = np.ones(len(leaves), dtype=bool)
+        if len(self.entry_leaf):
+            key_old = self.entry_link * (nd.n + 1) + self.entry_leaf
+            key_new = owner * (nd.n + 1) + leaves
+            order = np.argsort(key_old)
+            pos = np.clip(np.searchsorted(key_old[order], key_new), 0, len(key_old) - 1)
+            hit = key_old[order][pos] == key_new
+            g_vals[hit] = self.entry_g[order][pos[hit]]
+            sizes[hit] = np.asarray(self.grid_sizes)[order][pos[hit]]
+            todo = ~hit
+        for g in np.unique(gsz[todo]):
+            sel = np.nonzero((gsz == g) & todo)[0]
             pts, wts = _grid(nd.verts[leaves[sel]], nd.nverts[leaves[sel]], int(g))
             k = pts.shape[1]
             flat = pts.reshape(-1, 3)
