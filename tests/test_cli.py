@@ -109,3 +109,14 @@ def test_pipeline_file_bakes(tmp_path):
                  '[solver]\neps_max = 0.5\nrefine_passes = 2\n[load]\ndefault_reflectance = 0.4\n')
     assert main(["bake", "--config", str(p), "-q"]) == 0
     assert (tmp_path / "o.usda").exists()
+
+
+def test_pipeline_file_with_several_jobs_runs_them_all(tmp_path):
+    p = tmp_path / "jobs.toml"
+    scene = SAMPLES / "occluder_floor.usda"
+    p.write_text(f'[[jobs]]\n[jobs.bake]\nscene = "{scene}"\noutput = "a.usda"\n'
+                 f'[[jobs]]\n[jobs.bake]\nscene = "{scene}"\noutput = "b.usda"\n[jobs.solver]\nno_convolution = true\n')
+    assert main(["bake", "--config", str(p), "-q"]) == 0
+    assert (tmp_path / "a.usda").exists() and (tmp_path / "b.usda").exists()
+    # One output for several jobs would overwrite itself: refused.
+    assert main(["bake", "--config", str(p), "-o", str(tmp_path / "c.usda"), "-q"]) == 2

@@ -55,24 +55,26 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _job_from_args(args: argparse.Namespace) -> BakeJob:
-    if args.config:
-        jobs = load_pipeline(args.config)
-        if len(jobs) != 1:
-            raise TexvisError(f"{args.config}: holds {len(jobs)} jobs; 'bake' runs one")
-        job = jobs[0]
-    else:
-        job = BakeJob()
+def _jobs_from_args(args: argparse.Namespace) -> list[BakeJob]:
+    """The jobs to run: a pipeline file's (all of them, in order) or one from the options;
+    options given on the command line override every job's value."""
+    jobs = load_pipeline(args.config) if args.config else [BakeJob()]
+    if len(jobs) > 1 and (args.scene or args.output or args.report):
+        raise TexvisError(f"{args.config}: holds {len(jobs)} jobs; a scene, -o or --report on the "
+                          "command line would apply to all of them")
     overrides = {"scene": args.scene, "output": args.output, "report": args.report,
                  "overwrite": args.overwrite}
-    job = dataclasses.replace(job, **{k: v for k, v in overrides.items() if v is not None})
-    for cls, field_name in ((LoadOptions, "load"), (SolverConfig, "solver")):
-        vals = {k.split(".", 1)[1]: v for k, v in vars(args).items()
-                if k.startswith(cls.__name__ + ".") and v is not None}
-        if vals:
-            job = dataclasses.replace(job, **{field_name: with_overrides(getattr(job, field_name), vals,
-                                                                           f"--{field_name} options")})
-    return job
+    out = []
+    for job in jobs:
+        job = dataclasses.replace(job, **{k: v for k, v in overrides.items() if v is not None})
+        for cls, field_name in ((LoadOptions, "load"), (SolverConfig, "solver")):
+            vals = {k.split(".", 1)[1]: v for k, v in vars(args).items()
+                    if k.startswith(cls.__name__ + ".") and v is not None}
+            if vals:
+                job = dataclasses.replace(job, **{field_name: with_overrides(getattr(job, field_name), vals,
+                                                                               f"--{field_name} options")})
+        out.append(job)
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -83,13 +85,14 @@ def main(argv: list[str] | None = None) -> int:
             from .pipeline import run_bake
             from .progress import Progress
 
-            job = _job_from_args(args)
-            result = run_bake(job, Progress(False if args.quiet else None))
-            r = result.report
-            h = r["hierarchy"]
-            print(f"baked {r['input']['file']} -> {r['output']}: {h['leaf_elements']:,} elements, "
-                  f"{h['links']['total']:,} links, {r['solve']['iterations']} iterations, "
-                  f"{r['times_s']['total']:.2f} s")
+            for job in _jobs_from_args(args):
+                result = run_bake(job, Progress(False if args.quiet else None))
+                r = result.report
+                h = r["hierarchy"]
+                conv = r["effects"]["convolution"]["links"]
+                print(f"baked {r['input']['file']} -> {r['output']}: {h['leaf_elements']:,} elements, "
+                      f"{h['links']['total']:,} links ({conv} convolution), {r['solve']['iterations']} "
+                      f"iterations, {r['times_s']['total']:.2f} s")
             return 0
         if args.command == "bench":
             if args.name == "conv-link":
