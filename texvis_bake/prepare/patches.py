@@ -30,8 +30,6 @@ class Patches:
     piece of one object); smooth_group (p,) int64; is_back (p,) bool
     tri_front (t,) int64 / tri_back (t,) int64 (-1 if single-sided): patch of each scene triangle
     tri_corner (t,3) int8: which patch corner each triangle corner is (quads: 0..3)
-    closed (p,) bool: the patch's connected piece is a closed surface (every edge shared by
-    exactly two of its triangles)
     welded (n,) int64: a vertex id shared by coincident vertices (adjacency)
     """
 
@@ -48,7 +46,6 @@ class Patches:
     tri_front: np.ndarray
     tri_back: np.ndarray
     tri_corner: np.ndarray
-    closed: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.area)
@@ -65,8 +62,7 @@ class Patches:
         return Patches(self.verts[order], self.nverts[order], self.normal[order], self.area[order],
                        self.reflectance[order], self.exitance[order], self.object[order],
                        self.component[order], self.smooth_group[order], self.is_back[order],
-                       remap(self.tri_front), remap(self.tri_back), self.tri_corner,
-                       None if self.closed is None else self.closed[order])
+                       remap(self.tri_front), remap(self.tri_back), self.tri_corner)
 
 
 def polygon_area_normal(verts: np.ndarray, nverts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -180,7 +176,6 @@ def build_patches(scene: Scene) -> Patches:
     obj = scene.tri_object[src]
     # Connected pieces of each object, and smoothing groups (no sharp creases inside a group).
     comp, group = _components(tri_patch, wt, scene.tri_object, n_tri, npatch)
-    closed = _closed_components(tri_patch, wt, comp)
     double = scene.tri_double_sided[src]
     # Back-facing twins of double-sided patches.
     back = np.nonzero(double)[0]
@@ -202,29 +197,12 @@ def build_patches(scene: Scene) -> Patches:
         exitance = np.concatenate([exitance, exitance[back]])
         obj = np.concatenate([obj, obj[back]])
         comp = np.concatenate([comp, comp[back]])
-        closed = np.concatenate([closed, closed[back]])
         group = np.concatenate([group, group[back] + (group.max() + 1)])
     is_back = np.zeros(len(area), dtype=bool)
     is_back[npatch:] = True
     return Patches(verts, nverts, normal, area, rho, exitance, obj.astype(np.int32),
                    comp.astype(np.int32), group.astype(np.int64), is_back, tri_patch, twin_of,
-                   tri_corner, closed)
-
-
-def _closed_components(tri_patch, wt, comp) -> np.ndarray:
-    """(p,) bool: every edge of the patch's component is shared by exactly two triangles."""
-    npatch = len(comp)
-    closed = np.ones(npatch, dtype=bool)
-    t = len(wt)
-    if t == 0:
-        return closed
-    e = np.sort(np.concatenate([wt[:, [0, 1]], wt[:, [1, 2]], wt[:, [2, 0]]]), axis=1)
-    c = comp[np.tile(tri_patch, 3)]
-    key = np.column_stack([c, e])
-    uniq, inv, cnt = np.unique(key, axis=0, return_inverse=True, return_counts=True)
-    bad = np.unique(uniq[cnt != 2, 0])
-    closed[np.isin(comp, bad)] = False
-    return closed
+                   tri_corner)
 
 
 def _components(tri_patch, wt, tri_object, n_tri, npatch):

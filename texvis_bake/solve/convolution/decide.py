@@ -1,8 +1,9 @@
 """Deciding, link by link, whether a transfer becomes a convolution link (seed §6.1-6.4,
 DESIGN.md §4.2), and with which texture resolution and sub-blockers.
 
-For a (receiver element R, source element or distant light S) pair whose energy is above ``eps``
-and whose visibility is not proven full, in this order:
+For a (receiver R, source S) pair - R an element or a planar cluster (all its patches in one
+plane: a tiled floor), S an element or a distant light - whose energy is above ``eps`` and whose
+visibility is not proven full, in this order:
 
 1. R's area must be at least ``A_min`` ("receiver small");
 2. ``SelectBlockers`` must find blockers ("no blockers");
@@ -215,9 +216,8 @@ class Decider:
                       centre=nd.centre[e], normal=nd.normal[e])
 
     def blocker_triangles(self, r: int, e: int, nodes: np.ndarray, rnormal: np.ndarray,
-                          rcentre: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """World triangles (m,3,3) of the blockers, clipped to lie in front of both ends, and the
-        connected piece (component) each belongs to (m,)."""
+                          rcentre: np.ndarray) -> np.ndarray:
+        """World triangles (m,3,3) of the blockers, clipped to lie in front of both ends."""
         h = self.h
         nd = h.nodes
         n = nd.n
@@ -227,29 +227,27 @@ class Decider:
                            nd.normal[:n], nd.centre[:n], nd.first_child[:n], nd.n_children[:n],
                            nd.patch_lo[:n], nd.patch_hi[:n], dirs, 2.0 * h.diagonal_m, 1e-7 * h.diagonal_m)
         if len(pn) == 0:
-            return np.zeros((0, 3, 3)), np.zeros(0, np.int64)
+            return np.zeros((0, 3, 3))
         v = nd.verts[pn]
         quad = nd.nverts[pn] == 4
         tris = np.concatenate([v[:, [0, 1, 2]], v[quad][:, [0, 2, 3]]])
-        comp = h.patches.component[nd.patch[np.concatenate([pn, pn[quad]])]].astype(np.int64)
         tol = 1e-6 * h.diagonal_m
         planes = [np.append(rnormal, rnormal @ rcentre + tol)]
         if e >= 0:
             planes.append(np.append(nd.normal[e], nd.normal[e] @ nd.centre[e] + tol))
-        out, idx = clip_triangles(np.ascontiguousarray(tris), np.array(planes))
-        return out, comp[idx]
+        return clip_triangles(np.ascontiguousarray(tris), np.array(planes))[0]
 
     def _plan(self, r: int, e: int, nodes: np.ndarray, n: int):
         poly, nv, rnormal, rcentre, _ = self.receivers(np.array([r]))
         poly, nv = poly[0], int(nv[0])
-        tris, comp = self.blocker_triangles(r, e, nodes, rnormal[0], rcentre[0])
+        tris = self.blocker_triangles(r, e, nodes, rnormal[0], rcentre[0])
         if len(tris) == 0:
             return None, R_NONE
         src = self.source_of(e)
         frame = make_frame(src, poly, nv)
         if abs(float(frame.axes[2] @ rnormal[0])) < MIN_FACING_COS:
             return None, R_OBLIQUE
-        tris, comp = _in_shaft(frame, src, poly[:nv], tris, comp)
+        tris = _in_shaft(frame, src, poly[:nv], tris)
         if len(tris) == 0:
             return None, R_NONE
         depth = frame.local(tris.reshape(-1, 3))[:, 2].reshape(-1, 3)
@@ -297,10 +295,9 @@ class Decider:
         if pred > self.p.t_max_s:
             return None, R_TIME
         subs = [tris]
-        del comp
         return Plan(r, e, n, subs, poly, nv, float(err), pred, [planes]), None
 
-def _in_shaft(frame, src: Source, recv: np.ndarray, tris: np.ndarray, comp: np.ndarray):
+def _in_shaft(frame, src: Source, recv: np.ndarray, tris: np.ndarray) -> np.ndarray:
     """The blocker triangles clipped to the shaft: the convex hull of the receiver and the
     source polygons (a distant light: the receiver swept toward it, widened by its cone), so
     that surfaces beside the shaft (walls meeting the receiver's edge) do not count as blockers.
@@ -349,14 +346,13 @@ def _in_shaft(frame, src: Source, recv: np.ndarray, tris: np.ndarray, comp: np.n
             for nn, oo in zip(sign * nrm[m], sign * off[m]):
                 planes.append(np.append(nn, oo + 1e-6 * size))
     if not planes:
-        return tris, comp
-    out, idx = clip_triangles(np.ascontiguousarray(tris), np.array(planes))
+        return tris
+    out = clip_triangles(np.ascontiguousarray(tris), np.array(planes))[0]
     if len(out) == 0:
-        return out, comp[idx]
+        return out
     area = 0.5 * np.linalg.norm(np.cross(out[:, 1] - out[:, 0], out[:, 2] - out[:, 0]), axis=1)
     scale = float(np.ptp(recv, axis=0).max()) ** 2
-    keep = area > 1e-10 * scale
-    return out[keep], comp[idx][keep]
+    return out[area > 1e-10 * scale]
 
 
 
