@@ -29,7 +29,8 @@ def _add_params(parser: argparse.ArgumentParser, cls: type, group_title: str) ->
                                help=help_text)
         else:
             group.add_argument(flag, dest=f"{cls.__name__}.{name}", type=base, default=None,
-                               metavar=unit.replace("^", "").upper() if unit else None, help=help_text)
+                               metavar=unit.replace("^", "").upper() if unit else ("N" if base is int else "X"),
+                               help=help_text)
 
 
 def build_parser() -> argparse.ArgumentParser:

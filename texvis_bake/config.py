@@ -63,7 +63,7 @@ class SolverConfig:
         minimum=0.0)
     e_max: float | None = param(
         None, "m", "Convolution links: largest accepted error of the penumbra width their masks "
-        "draw (seed E_max); more sub-blockers are used until it is met. Default: scene "
+        "draw (seed E_max); more blocker planes are used until it is met. Default: scene "
         "diagonal / 50.", minimum=0.0)
     a_min: float | None = param(
         None, "m^2", "Smallest receiver of a convolution link (seed A_min). Default: "
