@@ -270,3 +270,48 @@ def test_textures_follow_leaves_subdivided_later(samples_dir):
         have = tex.entry_leaf[tex.entry_link == i]
         assert set(leaves.tolist()) == set(have.tolist())
         assert len(leaves) >= 1
+
+
+def test_source_with_varying_radiosity_is_drawn_texel_by_texel():
+    """A source whose left half is dark (a lit wall half in shadow): the mask is the visibility
+    of the bright half only."""
+    src = dataclasses.replace(SOURCE, value_fn=lambda p: (p[:, 0] > 0).astype(float))
+    frame = make_frame(src, RECV, 4)
+    mask, _ = shadow_mask(frame, src, RECV, 4, [_tris(BLOCKER)], 256, irradiance_weighted=False)
+    rng = np.random.default_rng(4)
+    y = np.column_stack([rng.uniform(-0.5, 0.5, 800), rng.uniform(-0.5, 0.5, 800), np.zeros(800)])
+    m = 400
+    c = (np.arange(m) + 0.5) / m * 2 * A - A
+    sx, sy = np.meshgrid(c[c > 0], c, indexing="ij")         # the bright half of the source
+    x = np.stack([sx.ravel(), sy.ravel(), np.full(sx.size, ZS)], axis=1)
+    ref = []
+    for p in y:
+        hit = p[None, :2] + (x - p)[:, :2] * (ZB / ZS)
+        blocked = (np.abs(hit[:, 0] - 0.05) <= B) & (np.abs(hit[:, 1]) <= B)
+        ref.append(1.0 - blocked.mean())
+    err = np.abs(mask.visibility(y) - np.array(ref))
+    assert err.max() <= 0.03, err.max()
+
+
+def test_lit_wall_with_a_shadow_is_a_textured_source():
+    """A wall lit through a convolution link (a plate's shadow on it) lights the floor through
+    convolution links of its own: the source image carries the wall's texture."""
+    from texvis_bake import radiometry
+    from texvis_bake.scene import SceneBuilder
+
+    b = SceneBuilder("<bounce>")
+    white = b.material("white", (0.9, 0.9, 0.9))
+    grey = b.material("grey", (0.5, 0.5, 0.5))
+    light = b.material("light", (0, 0, 0), radiometry.exitance_from_radiance(np.full(3, 200.0)))
+    _quad_mesh(b, "wall", [[[-1, 0, 1], [-1, 2, 1], [1, 2, 1], [1, 0, 1]]], white)
+    _quad_mesh(b, "light", [[[-0.2, 1.3, 0.4], [0.2, 1.3, 0.4], [0.2, 1.7, 0.4], [-0.2, 1.7, 0.4]]], light,
+               is_light=True)
+    _quad_mesh(b, "plate", [[[-0.1, 1.4, 0.7], [0.1, 1.4, 0.7], [0.1, 1.6, 0.7], [-0.1, 1.6, 0.7]]], grey,
+               double_sided=True)
+    _quad_mesh(b, "floor", [_plate(0, 0, 1.0, 0.0)], grey)
+    _quad_mesh(b, "block", [_plate(0.0, 0.5, 0.15, 0.4)], grey, double_sided=True)
+    sol = _solve(b.build(), eps_max=0.01)
+    assert sol.textures.summary()["textured_sources"] >= 1
+    assert np.all(np.isfinite(sol.b))
+    tri = np.arange(sol.prepared.scene.n_triangles)
+    assert np.all(np.isfinite(sol.evaluate(tri, np.full((len(tri), 3), 1 / 3))))

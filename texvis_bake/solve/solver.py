@@ -176,12 +176,15 @@ def solve(prepared: Prepared, cfg: SolverConfig, progress=None) -> Solution:
         state.grow()
         stats.seconds_refine += time.perf_counter() - t0
         t0 = time.perf_counter()
+        # Existing textures first follow this pass's subdivision (a new link's source may carry
+        # them: it is drawn with them), then the new links get their tables.
+        textures.rebuild_leaves(h, dirl)
         if refiner.plans:
             if progress:
                 progress(f"pass {p + 1}: {len(refiner.plans)} convolution links")
-            textures.add(refiner.plans, h, decider.source_of, state.b)
+            textures.add(refiner.plans, h, decider.source_of, state.b, dirl)
             refiner.plans = []
-        textures.rebuild_leaves(h, dirl)
+            textures.rebuild_leaves(h, dirl)
         stats.seconds_convolution += time.perf_counter() - t0
         t0 = time.perf_counter()
         if progress:

@@ -48,9 +48,10 @@ FFT_SIDE_CAP = 2  # a sub-blocker's image is at most this many times the texture
 @dataclass
 class Source:
     """What emits along the link. Finite: ``polys`` (k,4,3) m, ``nverts`` (k,), ``values`` (k,)
-    W/m^2 (the grey levels: each leaf's radiosity, so textured sources show their shadows), and
-    the source's plane ``centre``/``normal``. Distant: ``direction`` (3,) of travel and
-    ``half_angle`` rad."""
+    W/m^2 (the grey levels: each leaf's radiosity), and the source's plane ``centre``/``normal``;
+    ``value_fn`` (optional) gives the radiosity (k,) at world points (k,3) on the source, so a
+    source carrying radiosity textures (a lit wall with shadows) is drawn texel by texel.
+    Distant: ``direction`` (3,) of travel and ``half_angle`` rad."""
 
     polys: np.ndarray | None = None
     nverts: np.ndarray | None = None
@@ -59,6 +60,7 @@ class Source:
     normal: np.ndarray | None = None
     direction: np.ndarray | None = None
     half_angle: float = 0.0
+    value_fn: object = None
 
     @property
     def distant(self) -> bool:
@@ -288,7 +290,12 @@ def shadow_mask(frame: Frame, source: Source, recv_poly: np.ndarray, recv_nv: in
             kernels.append(src / src.sum())
         else:
             tris, vals = _source_triangles(frame, source)
-            src = value_image((tris - s_lo) / h_s, vals, tuple(m_xy))
+            if source.value_fn is not None:
+                cover = value_image((tris - s_lo) / h_s, np.ones(len(vals)), tuple(m_xy))
+                at = _source_plane_points(frame, source, np.stack([gx, gy], axis=-1)).reshape(-1, 3)
+                src = cover * np.maximum(np.asarray(source.value_fn(at), dtype=np.float64), 0.0).reshape(cover.shape)
+            else:
+                src = value_image((tris - s_lo) / h_s, vals, tuple(m_xy))
         if not source.distant and not irradiance_weighted:
             kernels.append(src / src.sum() if src.sum() > 0 else np.ones(tuple(m_xy)) / src.size)
         elif not source.distant:

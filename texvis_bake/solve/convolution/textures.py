@@ -38,6 +38,7 @@ class ConvLink:
     penumbra_error_m: float
     predicted_s: float
     times: MaskTimes
+    textured_source: bool = False   # the source carried radiosity textures (drawn texel by texel)
 
 
 def _grid(verts: np.ndarray, nverts: np.ndarray, g: int) -> tuple[np.ndarray, np.ndarray]:
@@ -90,9 +91,11 @@ class ConvTextures:
         return len(self.links)
 
     # ------------------------------------------------------------------ building
-    def add(self, plans: list[Plan], h: Hierarchy, source_of, b_node: np.ndarray) -> None:
+    def add(self, plans: list[Plan], h: Hierarchy, source_of, b_node: np.ndarray,
+            dirl: Directional | None = None) -> None:
         """Compute the masks of accepted plans. ``source_of(e)`` gives the Source; finite
-        sources are drawn with their leaves' current radiosity (luminance)."""
+        sources are drawn with their leaves' current radiosity (luminance), texel by texel
+        where they carry radiosity textures themselves."""
         nd = h.nodes
         lum = np.array([0.2126, 0.7152, 0.0722])
         for p in plans:
@@ -104,6 +107,8 @@ class ConvTextures:
                 src.nverts = nd.nverts[leaves]
                 vals = b_node[leaves] @ lum if len(b_node) > leaves.max() else np.ones(len(leaves))
                 src.values = np.maximum(vals, 0.0) if np.any(vals > 0) else np.ones(len(leaves))
+                if dirl is not None and len(self.entry_leaf) and np.isin(leaves, self.entry_leaf).any() and np.any(vals > 0):
+                    src.value_fn = self._source_radiosity(h, dirl, p.emit, b_node)
             from .mask import make_frame
             frame = make_frame(src, p.recv_poly, p.recv_nv)
             self.seconds_other += time.perf_counter() - t0
@@ -113,7 +118,36 @@ class ConvTextures:
             self.seconds_fft += times.fft_s
             self.ffts += times.ffts
             self.links.append(ConvLink(p.recv, p.emit, mask, times.sub_blockers, p.penumbra_error_m,
-                                       p.predicted_s, times))
+                                       p.predicted_s, times, src.value_fn is not None))
+
+    def _source_radiosity(self, h: Hierarchy, dirl: Directional, node: int, b_node: np.ndarray):
+        """f(points (k,3)) -> luminance (k,) of the radiosity on element ``node``: each leaf's
+        uniform part plus its textures evaluated at the points."""
+        from ...prepare.elements import descend, quad_inverse_bilinear
+
+        nd = h.nodes
+        lum = np.array([0.2126, 0.7152, 0.0722])
+        tex_mean = self.leaf_irradiance(b_node, dirl, len(b_node))
+
+        def fn(points: np.ndarray) -> np.ndarray:
+            k = len(points)
+            leaf = np.full(k, node, dtype=np.int64)
+            v = nd.verts[node]
+            param = np.zeros((k, 3))
+            if nd.nverts[node] == 4:
+                param[:, :2] = quad_inverse_bilinear(np.repeat(v[None], k, 0), points)
+            else:
+                t = np.linalg.lstsq(np.stack([v[1] - v[0], v[2] - v[0]], axis=1), (points - v[0]).T, rcond=None)[0].T
+                param = np.clip(np.column_stack([1 - t.sum(1), t]), 0.0, 1.0)
+            active = np.nonzero(nd.n_children[leaf] > 0)[0]
+            while len(active):
+                c, p2 = descend(nd.nverts[leaf[active]], param[active])
+                leaf[active] = nd.first_child[leaf[active]] + c
+                param[active] = p2
+                active = active[nd.n_children[leaf[active]] > 0]
+            uniform = b_node[leaf] - nd.rho[leaf] * tex_mean[leaf]
+            return (uniform + self.radiosity(leaf, points, h, dirl, b_node)) @ lum
+        return fn
 
     def rebuild_leaves(self, h: Hierarchy, dirl: Directional) -> None:
         """(link, leaf) tables with G = mean of F V over each leaf's display grid."""
@@ -234,6 +268,7 @@ class ConvTextures:
             "display_grid": {"leaves": int(len(self.entry_leaf)), "min": int(grid.min()),
                              "max": int(grid.max())},
             "ffts": int(self.ffts),
+            "textured_sources": int(sum(lk.textured_source for lk in self.links)),
             "texels": int(sum(lk.mask.v.size for lk in self.links)),
             "seconds_images": self.seconds_images,
             "seconds_fft": self.seconds_fft,
