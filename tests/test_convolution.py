@@ -315,3 +315,21 @@ def test_lit_wall_with_a_shadow_is_a_textured_source():
     assert np.all(np.isfinite(sol.b))
     tri = np.arange(sol.prepared.scene.n_triangles)
     assert np.all(np.isfinite(sol.evaluate(tri, np.full((len(tri), 3), 1 / 3))))
+
+
+def test_sphere_light_is_a_cluster_source(samples_dir, tmp_path):
+    """A SphereLight is a cluster of emitting triangles: it is drawn whole as the source of
+    convolution links, and the penumbra beats plain HR's."""
+    from texvis_bake.io import read_scene
+
+    text = (samples_dir / "occluder_floor.usda").read_text()
+    text = text.replace('def RectLight "light"', 'def SphereLight "light"')
+    text = text.replace("float inputs:height = 0.5", "float inputs:radius = 0.15").replace("float inputs:width = 0.5", "")
+    path = tmp_path / "sphere.usda"
+    path.write_text(text)
+    scene = read_scene(path)
+    sol = _solve(scene)
+    assert any(sol.hierarchy.nodes.kind[lk.emit] == 1 for lk in sol.textures.links if lk.emit >= 0)
+    mean, _, n = _penumbra_error(scene, sol, n=1500)
+    plain, _, _ = _penumbra_error(scene, _solve(scene, no_convolution=True), n=1500)
+    assert n > 50 and mean < 0.7 * plain, (mean, plain)

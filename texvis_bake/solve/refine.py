@@ -355,8 +355,7 @@ class Refiner:
         nd = self.h.nodes
         thr = self.thr
         elem_r = self.decider.eligible_receiver(r)
-        elem_e = e < 0
-        elem_e[~elem_e] = nd.kind[e[~elem_e]] != CLUSTER
+        elem_e = self.decider.eligible_source(e)
         shape_ok = elem_r & elem_e & not_proven
         tried = shape_ok.copy()
         n_low = int((shape_ok & low).sum())

@@ -125,7 +125,11 @@ def select_blockers(recv, emit, rpoly, rnv, rnormal, rcentre, kind, lo, hi, norm
             # Source size across the main direction, and its depth range.
             s = 0.0
             hs_hi = -np.inf
-            for a in range(nverts[e]):
+            if kind[e] == CLUSTER:
+                # A cluster source (a sphere light): its box's depth range and smallest side.
+                hs_lo_, hs_hi = _depth_range(lo[e], hi[e], o, d)
+                s = min(hi[e, 0] - lo[e, 0], hi[e, 1] - lo[e, 1], hi[e, 2] - lo[e, 2])
+            for a in range(nverts[e] if kind[e] != CLUSTER else 0):
                 hh = 0.0
                 for c in range(3):
                     hh += (verts[e, a, c] - o[c]) * d[c]
@@ -139,10 +143,11 @@ def select_blockers(recv, emit, rpoly, rnv, rnormal, rcentre, kind, lo, hi, norm
                         dd += w * d[c]
                     s = max(s, np.sqrt(max(q - dd * dd, 0.0)))
             # A lower bound of the source's width across d: projected area / diameter.
-            cosd = 0.0
-            for c in range(3):
-                cosd += normal[e, c] * d[c]
-            s = area[e] * abs(cosd) / s if s > 0.0 else 0.0
+            if kind[e] != CLUSTER:
+                cosd = 0.0
+                for c in range(3):
+                    cosd += normal[e, c] * d[c]
+                s = area[e] * abs(cosd) / s if s > 0.0 else 0.0
             e_plo = patch_lo[e]
             e_phi = patch_hi[e]
         hr_lo = np.inf
@@ -172,7 +177,7 @@ def select_blockers(recv, emit, rpoly, rnv, rnormal, rcentre, kind, lo, hi, norm
                 continue
             if _behind(lo[x], hi[x], rc, rn, tol):
                 continue
-            if not distant and _behind(lo[x], hi[x], centre[e], normal[e], tol):
+            if not distant and kind[e] != CLUSTER and _behind(lo[x], hi[x], centre[e], normal[e], tol):
                 continue
             contains = kind[x] == CLUSTER and ((xlo <= r_plo and r_phi <= xhi) or
                                                (e_plo >= 0 and xlo <= e_plo and e_phi <= xhi))
@@ -194,7 +199,7 @@ def select_blockers(recv, emit, rpoly, rnv, rnormal, rcentre, kind, lo, hi, norm
                             continue
                         if _behind(lo[y], hi[y], rc, rn, tol):
                             continue
-                        if not distant and _behind(lo[y], hi[y], centre[e], normal[e], tol):
+                        if not distant and kind[e] != CLUSTER and _behind(lo[y], hi[y], centre[e], normal[e], tol):
                             continue
                         hits += 1
                         last = y
@@ -267,7 +272,7 @@ def shaft_patches(recv, emit, rnormal, rcentre, nodes, kind, lo, hi, normal, cen
             continue
         if _behind(lo[x], hi[x], rcentre, rnormal, tol):
             continue
-        if not distant and _behind(lo[x], hi[x], centre[emit], normal[emit], tol):
+        if not distant and kind[emit] != CLUSTER and _behind(lo[x], hi[x], centre[emit], normal[emit], tol):
             continue
         if kind[x] == CLUSTER:
             for c in range(n_children[x]):

@@ -98,6 +98,28 @@ class Decider:
         self.stats = DecideStats()
         self._outline: dict[int, tuple] = {}
 
+    def eligible_source(self, e: np.ndarray) -> np.ndarray:
+        """(L,) bool: distant lights, elements, and clusters made only of emitting patches (a
+        SphereLight or an emissive mesh: drawn whole in the source image)."""
+        nd = self.h.nodes
+        out = e < 0
+        el = ~out
+        out[el] = nd.kind[e[el]] != CLUSTER
+        if not hasattr(self, "_light_cluster"):
+            pt = self.h.patches
+            emits = np.concatenate([[0], np.cumsum(pt.exitance.max(axis=1) > 0)])
+            n = nd.n
+            lo, hi = nd.patch_lo[:n], nd.patch_hi[:n]
+            n_emit = emits[np.maximum(hi, 0)] - emits[np.maximum(lo, 0)]
+            self._light_cluster = (nd.kind[:n] == CLUSTER) & (hi > lo) & (n_emit == hi - lo)
+        cl = el & ~out
+        idx = e[cl]
+        ok = np.zeros(len(idx), dtype=bool)
+        inside = idx < len(self._light_cluster)
+        ok[inside] = self._light_cluster[idx[inside]]
+        out[cl] = ok
+        return out
+
     def eligible_receiver(self, r: np.ndarray) -> np.ndarray:
         """(L,) bool: elements, and clusters lying in one plane (a tiled floor)."""
         nd = self.h.nodes
@@ -212,6 +234,13 @@ class Decider:
         if e < 0:
             j = -e - 1
             return Source(direction=self.dirl.direction[j], half_angle=float(self.dirl.half_angle[j]))
+        if nd.kind[e] == CLUSTER:
+            # A light made of many patches: all of them (the side facing the receiver is chosen
+            # when the mask is made); no single plane, so no kernel weighting.
+            pt = self.h.patches
+            pids = np.arange(nd.patch_lo[e], nd.patch_hi[e])
+            return Source(polys=pt.verts[pids], nverts=pt.nverts[pids].astype(np.int64),
+                          values=np.ones(len(pids)), centre=nd.centre[e], normal=None)
         return Source(polys=nd.verts[e][None], nverts=nd.nverts[e:e + 1], values=np.ones(1),
                       centre=nd.centre[e], normal=nd.normal[e])
 
@@ -233,7 +262,7 @@ class Decider:
         tris = np.concatenate([v[:, [0, 1, 2]], v[quad][:, [0, 2, 3]]])
         tol = 1e-6 * h.diagonal_m
         planes = [np.append(rnormal, rnormal @ rcentre + tol)]
-        if e >= 0:
+        if e >= 0 and nd.kind[e] != CLUSTER:
             planes.append(np.append(nd.normal[e], nd.normal[e] @ nd.centre[e] + tol))
         return clip_triangles(np.ascontiguousarray(tris), np.array(planes))[0]
 
@@ -247,6 +276,12 @@ class Decider:
         frame = make_frame(src, poly, nv)
         if abs(float(frame.axes[2] @ rnormal[0])) < MIN_FACING_COS:
             return None, R_OBLIQUE
+        if not src.distant and src.normal is None:
+            # A cluster source: blockers lie beyond its deepest point along the main direction.
+            src_depth = max(float(frame.local(src.polys[i, : src.nverts[i]])[:, 2].max()) for i in range(len(src.polys)))
+            d = frame.axes[2]
+            tris = clip_triangles(np.ascontiguousarray(tris),
+                                  np.array([np.append(d, d @ frame.origin + src_depth + 1e-6 * frame.h_r)]))[0]
         tris = _in_shaft(frame, src, poly[:nv], tris)
         if len(tris) == 0:
             return None, R_NONE
@@ -318,6 +353,16 @@ def _in_shaft(frame, src: Source, recv: np.ndarray, tris: np.ndarray) -> np.ndar
             if (c - a) @ nrm < 0:
                 nrm = -nrm
             planes.append(np.append(nrm, nrm @ a - widen + 1e-6 * float(np.ptp(recv, axis=0).max())))
+    elif len(src.polys) > 1:
+        from scipy.spatial import ConvexHull, QhullError
+
+        allp = np.concatenate([recv] + [src.polys[i, : src.nverts[i]] for i in range(len(src.polys))])
+        size = float(np.ptp(allp, axis=0).max())
+        try:
+            for eq in ConvexHull(allp).equations:       # n.x + c <= 0 inside
+                planes.append(np.append(-eq[:3], eq[3] + 1e-6 * size))
+        except (QhullError, ValueError):
+            pass
     else:
         pts_s = src.polys[0, : src.nverts[0]]
         allp = np.concatenate([recv, pts_s])

@@ -39,6 +39,11 @@ class ConvLink:
     predicted_s: float
     times: MaskTimes
     textured_source: bool = False   # the source carried radiosity textures (drawn texel by texel)
+    # A cluster source (a light made of many patches): its patches facing the receiver and each
+    # one's radiosity over the cluster's mean, for the unoccluded form factor.
+    src_polys: np.ndarray | None = None
+    src_nverts: np.ndarray | None = None
+    src_weights: np.ndarray | None = None
 
 
 def _grid(verts: np.ndarray, nverts: np.ndarray, g: int) -> tuple[np.ndarray, np.ndarray]:
@@ -101,7 +106,21 @@ class ConvTextures:
         for p in plans:
             t0 = time.perf_counter()
             src = source_of(p.emit)
-            if not src.distant:
+            cluster_src = None
+            if not src.distant and src.normal is None:
+                # Cluster source: the patches facing the receiver, with their own radiosity.
+                pt = h.patches
+                pids = np.arange(nd.patch_lo[p.emit], nd.patch_hi[p.emit])
+                rc = p.recv_poly[: p.recv_nv].mean(axis=0)
+                facing = ((rc - pt.centroid()[pids]) * pt.normal[pids]).sum(axis=1) > 0
+                pids = pids[facing] if facing.any() else pids
+                pb = b_node[h.patch_node[pids]] @ lum
+                mean = float(b_node[p.emit] @ lum)
+                src.polys, src.nverts = pt.verts[pids], pt.nverts[pids].astype(np.int64)
+                src.values = np.maximum(pb, 0.0) if np.any(pb > 0) else np.ones(len(pids))
+                cluster_src = (pt.verts[pids], pt.nverts[pids].astype(np.int8),
+                               (pb / mean) if mean > 0 else np.ones(len(pids)))
+            elif not src.distant:
                 leaves = _leaves_below(h, np.array([p.emit]))[1]
                 src.polys = nd.verts[leaves]
                 src.nverts = nd.nverts[leaves]
@@ -113,12 +132,16 @@ class ConvTextures:
             frame = make_frame(src, p.recv_poly, p.recv_nv)
             self.seconds_other += time.perf_counter() - t0
             mask, times = shadow_mask(frame, src, p.recv_poly, p.recv_nv, p.sub_blockers, p.n,
+                                      irradiance_weighted=src.normal is not None or src.distant,
                                       layers=p.layers)
             self.seconds_images += times.images_s
             self.seconds_fft += times.fft_s
             self.ffts += times.ffts
-            self.links.append(ConvLink(p.recv, p.emit, mask, times.sub_blockers, p.penumbra_error_m,
-                                       p.predicted_s, times, src.value_fn is not None))
+            link = ConvLink(p.recv, p.emit, mask, times.sub_blockers, p.penumbra_error_m, p.predicted_s,
+                            times, src.value_fn is not None)
+            if cluster_src is not None:
+                link.src_polys, link.src_nverts, link.src_weights = cluster_src
+            self.links.append(link)
 
     def _source_radiosity(self, h: Hierarchy, dirl: Directional, node: int, b_node: np.ndarray):
         """f(points (k,3)) -> luminance (k,) of the radiosity on element ``node``: each leaf's
@@ -193,18 +216,34 @@ class ConvTextures:
         self.seconds_other += time.perf_counter() - t0
 
     def _unoccluded(self, link_ids, points, normals, h, dirl) -> np.ndarray:
-        """F (k,) of each point toward its link's source, without occlusion."""
+        """F (k,) of each point toward its link's source, without occlusion (a cluster source:
+        the radiosity-weighted sum over its patches facing the receiver)."""
         nd = h.nodes
         emit = np.array([lk.emit for lk in self.links])[link_ids]
         out = np.zeros(len(points))
-        fin = emit >= 0
+        cluster = np.array([lk.src_polys is not None for lk in self.links])[link_ids]
+        fin = (emit >= 0) & ~cluster
         if np.any(fin):
             e = emit[fin]
             out[fin] = points_to_polygons(np.ascontiguousarray(points[fin]), np.ascontiguousarray(normals[fin]),
                                           nd.verts[e], nd.nverts[e], nd.normal[e], nd.centre[e])
-        if np.any(~fin):
-            j = -emit[~fin] - 1
-            out[~fin] = np.maximum(-(normals[~fin] * dirl.direction[j]).sum(axis=1), 0.0)
+        for li in np.unique(link_ids[cluster]):
+            lk = self.links[li]
+            m = np.nonzero(link_ids == li)[0]
+            k = len(lk.src_polys)
+            from ...prepare.patches import polygon_area_normal
+            from ...prepare.elements import polygon_centroid_area
+            _, pn = polygon_area_normal(lk.src_polys, lk.src_nverts)
+            pc, _ = polygon_centroid_area(lk.src_polys, lk.src_nverts)
+            pts = np.repeat(points[m], k, axis=0)
+            nrm = np.repeat(normals[m], k, axis=0)
+            f = points_to_polygons(pts, nrm, np.tile(lk.src_polys, (len(m), 1, 1)), np.tile(lk.src_nverts, len(m)),
+                                   np.tile(pn, (len(m), 1)), np.tile(pc, (len(m), 1)))
+            out[m] = (f.reshape(len(m), k) * lk.src_weights[None, :]).sum(axis=1)
+        dist = emit < 0
+        if np.any(dist):
+            j = -emit[dist] - 1
+            out[dist] = np.maximum(-(normals[dist] * dirl.direction[j]).sum(axis=1), 0.0)
         return out
 
     # ------------------------------------------------------------------ solving / reading
