@@ -64,6 +64,28 @@ def _mesh(stage, path, points, faces, material, inward_to=None, outward_from=Non
     return mesh
 
 
+def _new_stage(path: Path, comment: str, meters_per_unit: float, root: str) -> Usd.Stage:
+    """A +Y-up stage with its default prim ``root``."""
+    stage = Usd.Stage.CreateNew(str(path))
+    stage.SetMetadata("comment", comment)
+    UsdGeom.SetStageMetersPerUnit(stage, meters_per_unit)
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+    stage.SetDefaultPrim(UsdGeom.Xform.Define(stage, root).GetPrim())
+    return stage
+
+
+def _camera(stage, path, focal, aperture, clipping, translate, rotate_op, angle):
+    """A camera at ``translate`` turned by ``angle`` degrees with ``rotate_op`` (AddRotateXOp...)."""
+    cam = UsdGeom.Camera.Define(stage, path)
+    cam.CreateFocalLengthAttr(focal)
+    cam.CreateHorizontalApertureAttr(aperture[0])
+    cam.CreateVerticalApertureAttr(aperture[1])
+    cam.CreateClippingRangeAttr(Gf.Vec2f(*clipping))
+    xf = UsdGeom.Xformable(cam)
+    xf.AddTranslateOp().Set(Gf.Vec3d(*translate))
+    getattr(xf, rotate_op)().Set(angle)
+
+
 def _block(stage, path, footprint, height, material):
     base = [(x, 0.0, z) for x, z in footprint]
     top = [(x, height, z) for x, z in footprint]
@@ -74,13 +96,9 @@ def _block(stage, path, footprint, height, material):
 
 
 def cornell(path: Path) -> None:
-    stage = Usd.Stage.CreateNew(str(path))
-    stage.SetMetadata("comment", "Cornell box (CC0 geometry: pablode/usd-assets cornell-box, "
-                      "Cornell University measured data) lit by a UsdLux RectLight. Units: cm.")
-    UsdGeom.SetStageMetersPerUnit(stage, 0.01)
-    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
     root = "/cornell_box"
-    stage.SetDefaultPrim(UsdGeom.Xform.Define(stage, root).GetPrim())
+    stage = _new_stage(path, "Cornell box (CC0 geometry: pablode/usd-assets cornell-box, "
+                       "Cornell University measured data) lit by a UsdLux RectLight. Units: cm.", 0.01, root)
     mats = {k: _material(stage, root, k, v) for k, v in MATERIALS.items() if k != "grey"}
     centre = (27.8, 27.4, 27.96)
     for name, (mat, quad) in WALLS.items():
@@ -96,24 +114,14 @@ def cornell(path: Path) -> None:
     xf = UsdGeom.Xformable(light)
     xf.AddTranslateOp().Set(Gf.Vec3d(27.8, 54.8, 27.95))   # 0.8 mm below the ceiling
     xf.AddRotateXOp().Set(-90.0)                            # emit along -Y (down)
-    cam = UsdGeom.Camera.Define(stage, f"{root}/camera")
-    cam.CreateFocalLengthAttr(35.0)
-    cam.CreateHorizontalApertureAttr(25.0)
-    cam.CreateVerticalApertureAttr(25.0)
-    cam.CreateClippingRangeAttr(Gf.Vec2f(1.0, 1000.0))
-    cxf = UsdGeom.Xformable(cam)
-    cxf.AddTranslateOp().Set(Gf.Vec3d(27.8, 27.3, -80.0))
-    cxf.AddRotateYOp().Set(180.0)                           # look along +Z into the box
+    # Looking along +Z into the box.
+    _camera(stage, f"{root}/camera", 35.0, (25.0, 25.0), (1.0, 1000.0), (27.8, 27.3, -80.0), "AddRotateYOp", 180.0)
     stage.GetRootLayer().Save()
 
 
 def occluder_floor(path: Path) -> None:
-    stage = Usd.Stage.CreateNew(str(path))
-    stage.SetMetadata("comment", "A square occluder over a floor under a RectLight (meters).")
-    UsdGeom.SetStageMetersPerUnit(stage, 1.0)
-    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
     root = "/occluder_floor"
-    stage.SetDefaultPrim(UsdGeom.Xform.Define(stage, root).GetPrim())
+    stage = _new_stage(path, "A square occluder over a floor under a RectLight (meters).", 1.0, root)
     grey = _material(stage, root, "grey", MATERIALS["grey"])
     white = _material(stage, root, "white", MATERIALS["white"])
     floor = [(-1, 0, -1), (1, 0, -1), (1, 0, 1), (-1, 0, 1)]
@@ -139,12 +147,8 @@ def office(path: Path) -> None:
     from texvis_bake.bench.office import MATERIALS as OFFICE_MATERIALS
     from texvis_bake.bench.office import office_parts
 
-    stage = Usd.Stage.CreateNew(str(path))
-    stage.SetMetadata("comment", "A furnished office (texvis_bake.bench.office) under two RectLights. Meters.")
-    UsdGeom.SetStageMetersPerUnit(stage, 1.0)
-    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
     root = "/office"
-    stage.SetDefaultPrim(UsdGeom.Xform.Define(stage, root).GetPrim())
+    stage = _new_stage(path, "A furnished office (texvis_bake.bench.office) under two RectLights. Meters.", 1.0, root)
     mats = {k: _material(stage, root, k, v) for k, v in OFFICE_MATERIALS.items()}
     for name, quads, mat in office_parts():
         prim = f"{root}/" + name.replace("/", "_")
@@ -166,14 +170,7 @@ def office(path: Path) -> None:
         mesh.CreateFaceVertexIndicesAttr(list(range(len(pts))))
         mesh.CreateSubdivisionSchemeAttr("none")
         UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim()).Bind(mats[mat])
-    cam = UsdGeom.Camera.Define(stage, f"{root}/camera")
-    cam.CreateFocalLengthAttr(18.0)
-    cam.CreateHorizontalApertureAttr(25.0)
-    cam.CreateVerticalApertureAttr(18.0)
-    cam.CreateClippingRangeAttr(Gf.Vec2f(0.05, 100.0))
-    cxf = UsdGeom.Xformable(cam)
-    cxf.AddTranslateOp().Set(Gf.Vec3d(4.0, 2.2, 6.8))
-    cxf.AddRotateXOp().Set(-20.0)
+    _camera(stage, f"{root}/camera", 18.0, (25.0, 18.0), (0.05, 100.0), (4.0, 2.2, 6.8), "AddRotateXOp", -20.0)
     stage.GetRootLayer().Save()
 
 

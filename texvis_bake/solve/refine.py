@@ -31,6 +31,7 @@ from ..prepare.directions import DIRS, link_bins
 from ..prepare.hierarchy import CLUSTER, Hierarchy
 from ..prepare.lights import Directional
 from ..prepare.raytrace import RayScene
+from .convolution.decide import R_ENERGY
 from .kernels import source_terms
 from .links import (VIS_DEFERRED, VIS_FULL, VIS_NONE, VIS_PARTIAL, blocker_candidates_for,
                     fine_means, geometric_terms, visibility)
@@ -350,8 +351,6 @@ class Refiner:
 
     def _convolution(self, r, e, f_hi, b, rho, not_proven, low, err):
         """(convolution accepted (L,), smooth-shadow stop (L,)) for the pairs of one batch."""
-        from .convolution.decide import R_ENERGY
-
         nd = self.h.nodes
         thr = self.thr
         elem_r = self.decider.eligible_receiver(r)

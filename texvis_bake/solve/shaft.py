@@ -93,6 +93,33 @@ def _behind(blo, bhi, p, n, tol):
     return d <= tol
 
 
+@njit(cache=True, inline="always")
+def emitter_box(e, lo, hi, rlo, rhi, dir_direction, far):
+    """The emitter end of a shaft: the node's box, or (a directional light ``-e-1``) the
+    receiver's box moved ``far`` toward the light."""
+    elo = np.empty(3)
+    ehi = np.empty(3)
+    for c in range(3):
+        if e >= 0:
+            elo[c] = lo[e, c]
+            ehi[c] = hi[e, c]
+        else:
+            elo[c] = rlo[c] - dir_direction[-e - 1, c] * far
+            ehi[c] = rhi[c] - dir_direction[-e - 1, c] * far
+    return elo, ehi
+
+
+@njit(cache=True, inline="always")
+def cannot_block(blo, bhi, slo, shi, lines, nl, rc, rn, use_r, ec, en, use_e, tol):
+    """True when box (blo, bhi) lies outside the shaft, or on or behind the receiver's plane
+    (``use_r``) or the emitter's plane (``use_e``): a ray between the ends cannot meet it."""
+    if _outside(blo, bhi, slo, shi, lines, nl, tol):
+        return True
+    if use_r and _behind(blo, bhi, rc, rn, tol):
+        return True
+    return use_e and _behind(blo, bhi, ec, en, tol)
+
+
 @njit(cache=True, parallel=True)
 def blocker_candidates(recv, emit, kind, lo, hi, normal, centre, first_child, n_children,
                        patch_lo, patch_hi, root, dir_direction, far, tol):
@@ -107,20 +134,12 @@ def blocker_candidates(recv, emit, kind, lo, hi, normal, centre, first_child, n_
         e = emit[li]
         rlo = lo[r]
         rhi = hi[r]
-        if e >= 0:
-            elo = lo[e]
-            ehi = hi[e]
-            e_plo = patch_lo[e]
-            e_phi = patch_hi[e]
-        else:
-            d = dir_direction[-e - 1]
-            elo = np.empty(3)
-            ehi = np.empty(3)
-            for c in range(3):
-                elo[c] = rlo[c] - d[c] * far
-                ehi[c] = rhi[c] - d[c] * far
-            e_plo = -1
-            e_phi = -1
+        elo, ehi = emitter_box(e, lo, hi, rlo, rhi, dir_direction, far)
+        e_plo = patch_lo[e] if e >= 0 else -1
+        e_phi = patch_hi[e] if e >= 0 else -1
+        ee = max(e, 0)
+        use_r = kind[r] != CLUSTER
+        use_e = e >= 0 and kind[ee] != CLUSTER
         slo = np.minimum(rlo, elo)
         shi = np.maximum(rhi, ehi)
         lines = np.zeros((12, 5))
@@ -140,11 +159,8 @@ def blocker_candidates(recv, emit, kind, lo, hi, normal, centre, first_child, n_
             # The link's own surfaces never block it.
             if (xlo >= r_plo and xhi <= r_phi) or (e_plo >= 0 and xlo >= e_plo and xhi <= e_phi):
                 continue
-            if _outside(lo[x], hi[x], slo, shi, lines, nl, tol):
-                continue
-            if kind[r] != CLUSTER and _behind(lo[x], hi[x], centre[r], normal[r], tol):
-                continue
-            if e >= 0 and kind[e] != CLUSTER and _behind(lo[x], hi[x], centre[e], normal[e], tol):
+            if cannot_block(lo[x], hi[x], slo, shi, lines, nl, centre[r], normal[r], use_r, centre[ee],
+                            normal[ee], use_e, tol):
                 continue
             if kind[x] == CLUSTER:
                 fc = first_child[x]

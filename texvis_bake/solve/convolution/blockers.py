@@ -19,7 +19,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-from ..shaft import _behind, _outside, _shaft_lines
+from ..shaft import _outside, _shaft_lines, cannot_block, emitter_box
 
 CLUSTER = 1
 MAX_BLOCKERS = 128
@@ -95,15 +95,14 @@ def select_blockers(recv, emit, rpoly, rnv, rnormal, rcentre, kind, lo, hi, norm
         distant = e < 0
         d = np.zeros(3)
         o = np.zeros(3)
-        elo = np.empty(3)
-        ehi = np.empty(3)
+        elo, ehi = emitter_box(e, lo, hi, rlo, rhi, dir_direction, far)
+        ee = max(e, 0)
+        use_e = not distant and kind[ee] != CLUSTER
         if distant:
             j = -e - 1
             for c in range(3):
                 d[c] = dir_direction[j, c]
                 o[c] = rc[c]
-                elo[c] = rlo[c] - d[c] * far
-                ehi[c] = rhi[c] - d[c] * far
             s = 2.0 * np.tan(dir_half[j])
             e_plo = -1
             e_phi = -1
@@ -114,8 +113,6 @@ def select_blockers(recv, emit, rpoly, rnv, rnormal, rcentre, kind, lo, hi, norm
                 o[c] = centre[e, c]
                 d[c] = rc[c] - o[c]
                 ln += d[c] * d[c]
-                elo[c] = lo[e, c]
-                ehi[c] = hi[e, c]
             ln = np.sqrt(ln)
             if ln <= 0.0:
                 count[li] = -1
@@ -127,7 +124,7 @@ def select_blockers(recv, emit, rpoly, rnv, rnormal, rcentre, kind, lo, hi, norm
             hs_hi = -np.inf
             if kind[e] == CLUSTER:
                 # A cluster source (a sphere light): its box's depth range and smallest side.
-                hs_lo_, hs_hi = _depth_range(lo[e], hi[e], o, d)
+                hs_hi = _depth_range(lo[e], hi[e], o, d)[1]
                 s = min(hi[e, 0] - lo[e, 0], hi[e, 1] - lo[e, 1], hi[e, 2] - lo[e, 2])
             for a in range(nverts[e] if kind[e] != CLUSTER else 0):
                 hh = 0.0
@@ -173,11 +170,7 @@ def select_blockers(recv, emit, rpoly, rnv, rnormal, rcentre, kind, lo, hi, norm
             xhi = patch_hi[x]
             if (xlo >= r_plo and xhi <= r_phi) or (e_plo >= 0 and xlo >= e_plo and xhi <= e_phi):
                 continue
-            if _outside(lo[x], hi[x], slo, shi, lines, nl, tol):
-                continue
-            if _behind(lo[x], hi[x], rc, rn, tol):
-                continue
-            if not distant and kind[e] != CLUSTER and _behind(lo[x], hi[x], centre[e], normal[e], tol):
+            if cannot_block(lo[x], hi[x], slo, shi, lines, nl, rc, rn, True, centre[ee], normal[ee], use_e, tol):
                 continue
             contains = kind[x] == CLUSTER and ((xlo <= r_plo and r_phi <= xhi) or
                                                (e_plo >= 0 and xlo <= e_plo and e_phi <= xhi))
@@ -195,11 +188,8 @@ def select_blockers(recv, emit, rpoly, rnv, rnormal, rcentre, kind, lo, hi, norm
                     last = -1
                     for c in range(n_children[chosen]):
                         y = first_child[chosen] + c
-                        if _outside(lo[y], hi[y], slo, shi, lines, nl, tol):
-                            continue
-                        if _behind(lo[y], hi[y], rc, rn, tol):
-                            continue
-                        if not distant and kind[e] != CLUSTER and _behind(lo[y], hi[y], centre[e], normal[e], tol):
+                        if cannot_block(lo[y], hi[y], slo, shi, lines, nl, rc, rn, True, centre[ee], normal[ee],
+                                        use_e, tol):
                             continue
                         hits += 1
                         last = y
@@ -246,18 +236,9 @@ def shaft_patches(recv, emit, rnormal, rcentre, nodes, kind, lo, hi, normal, cen
     (the receiver's plane: ``rcentre``, ``rnormal``)."""
     rlo = lo[recv]
     rhi = hi[recv]
-    elo = np.empty(3)
-    ehi = np.empty(3)
-    distant = emit < 0
-    if distant:
-        dd = dir_direction[-emit - 1]
-        for c in range(3):
-            elo[c] = rlo[c] - dd[c] * far
-            ehi[c] = rhi[c] - dd[c] * far
-    else:
-        for c in range(3):
-            elo[c] = lo[emit, c]
-            ehi[c] = hi[emit, c]
+    elo, ehi = emitter_box(emit, lo, hi, rlo, rhi, dir_direction, far)
+    ee = max(emit, 0)
+    use_e = emit >= 0 and kind[ee] != CLUSTER
     slo = np.minimum(rlo, elo)
     shi = np.maximum(rhi, ehi)
     lines = np.zeros((12, 5))
@@ -268,11 +249,7 @@ def shaft_patches(recv, emit, rnormal, rcentre, nodes, kind, lo, hi, normal, cen
         stack.append(x)
     while len(stack):
         x = stack.pop()
-        if _outside(lo[x], hi[x], slo, shi, lines, nl, tol):
-            continue
-        if _behind(lo[x], hi[x], rcentre, rnormal, tol):
-            continue
-        if not distant and kind[emit] != CLUSTER and _behind(lo[x], hi[x], centre[emit], normal[emit], tol):
+        if cannot_block(lo[x], hi[x], slo, shi, lines, nl, rcentre, rnormal, True, centre[ee], normal[ee], use_e, tol):
             continue
         if kind[x] == CLUSTER:
             for c in range(n_children[x]):

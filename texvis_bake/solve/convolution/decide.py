@@ -45,7 +45,7 @@ from ...prepare.hierarchy import CLUSTER, Hierarchy
 from ...prepare.lights import Directional
 from .blockers import clip_triangles, select_blockers, shaft_patches
 from .cost import fft_cost_constant, predicted_seconds
-from .mask import Source, make_frame
+from .mask import Source, make_frame, polygon_triangles, source_extent
 
 REASONS = ("energy below eps", "receiver small", "no blockers", "shadow smooth",
            "penumbra error over E_max", "over t_max", "receiver oblique")
@@ -180,7 +180,8 @@ class Decider:
                rho: np.ndarray, want_g: np.ndarray):
         """(accepted (L,), plans for the accepted, g (L,), diameter (L,), retry (L,)); g is
         computed for receivers of at least A_min and where ``want_g`` (else 0); ``retry`` marks
-        pairs refused only for their cost, whose smaller children deserve another try."""
+        pairs refused for their cost or penumbra error, whose smaller children deserve another
+        try."""
         nd = self.h.nodes
         L = len(r)
         self.stats.candidates += L
@@ -199,24 +200,18 @@ class Decider:
         gi, di, nodes, count = self.gradient(r[idx], e[idx], f_hi[idx], b_src[idx], rho[idx])
         g[idx], diam[idx] = gi, di
         big = big_all[idx]
-        gi, di, count = gi.copy(), di.copy(), np.where(big, count, -2)
-        none = count == 0
-        self.refuse(R_NONE, int(none.sum()))
+        # No blocker, or too many to list (treated as unknown): refused either way.
+        self.refuse(R_NONE, int((big & (count <= 0)).sum()))
         # A shadow whose whole contrast is below one texel step cannot show in a texture,
         # however sharp (P_min = 0 for a blocker touching R would pass any light otherwise).
         b_max = rho[idx] * b_src[idx] * f_hi[idx] / self.p.display_white
-        smooth = ~none & (count >= -1) & ((di * gi < 1.0) | (b_max < self.p.texel_step))
+        smooth = big & (count > 0) & ((di * gi < 1.0) | (b_max < self.p.texel_step))
         self.refuse(R_SMOOTH, int(smooth.sum()))
-        go = np.nonzero(~none & ~smooth & (count > 0))[0]
-        self.refuse(R_NONE, int((count == -1).sum()))  # too many to list: treated as unknown
-        for j in go:
+        for j in np.nonzero(big & (count > 0) & ~smooth)[0]:
             li = idx[j]
             tg = di[j] * gi[j] / self.p.texel_step
-            n = N_MIN if not np.isfinite(tg) else int(2 ** np.ceil(np.log2(max(tg, 1.0))))
-            cap = 2.0 * di[j] / max(np.sqrt(self.p.area_min_m2), 1e-12)
-            cap_n = int(2 ** np.floor(np.log2(max(cap, 1.0))))
-            if not np.isfinite(tg):
-                n = N_MAX
+            n = int(2 ** np.ceil(np.log2(max(tg, 1.0)))) if np.isfinite(tg) else N_MAX
+            cap_n = int(2 ** np.floor(np.log2(max(2.0 * di[j] / max(np.sqrt(self.p.area_min_m2), 1e-12), 1.0))))
             n = int(np.clip(min(n, cap_n), N_MIN, N_MAX))
             plan, reason = self._plan(int(r[li]), int(e[li]), nodes[j, :count[j]], n)
             if plan is None:
@@ -257,9 +252,7 @@ class Decider:
                            nd.patch_lo[:n], nd.patch_hi[:n], dirs, 2.0 * h.diagonal_m, 1e-7 * h.diagonal_m)
         if len(pn) == 0:
             return np.zeros((0, 3, 3))
-        v = nd.verts[pn]
-        quad = nd.nverts[pn] == 4
-        tris = np.concatenate([v[:, [0, 1, 2]], v[quad][:, [0, 2, 3]]])
+        tris = polygon_triangles(nd.verts[pn], nd.nverts[pn])[0]
         tol = 1e-6 * h.diagonal_m
         planes = [np.append(rnormal, rnormal @ rcentre + tol)]
         if e >= 0 and nd.kind[e] != CLUSTER:
@@ -278,7 +271,7 @@ class Decider:
             return None, R_OBLIQUE
         if not src.distant and src.normal is None:
             # A cluster source: blockers lie beyond its deepest point along the main direction.
-            src_depth = max(float(frame.local(src.polys[i, : src.nverts[i]])[:, 2].max()) for i in range(len(src.polys)))
+            src_depth = float(frame.local(src.polys.reshape(-1, 3))[:, 2].max())
             d = frame.axes[2]
             tris = clip_triangles(np.ascontiguousarray(tris),
                                   np.array([np.append(d, d @ frame.origin + src_depth + 1e-6 * frame.h_r)]))[0]
@@ -291,7 +284,6 @@ class Decider:
             s = 2.0 * np.tan(src.half_angle)
             floor = 0.0
         else:
-            from .mask import source_extent
             s_lo, s_hi = source_extent(frame, src)
             s = float((s_hi - s_lo).max())
             floor = 1e-3 * frame.h_r
@@ -356,7 +348,7 @@ def _in_shaft(frame, src: Source, recv: np.ndarray, tris: np.ndarray) -> np.ndar
     elif len(src.polys) > 1:
         from scipy.spatial import ConvexHull, QhullError
 
-        allp = np.concatenate([recv] + [src.polys[i, : src.nverts[i]] for i in range(len(src.polys))])
+        allp = np.concatenate([recv, np.asarray(src.polys, dtype=np.float64).reshape(-1, 3)])
         size = float(np.ptp(allp, axis=0).max())
         try:
             for eq in ConvexHull(allp).equations:       # n.x + c <= 0 inside

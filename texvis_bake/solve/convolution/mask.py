@@ -125,7 +125,7 @@ def source_extent(frame: Frame, source: Source) -> tuple[np.ndarray, np.ndarray]
     if source.distant:
         r = float(np.tan(source.half_angle))
         return np.array([-r, -r]), np.array([r, r])
-    pts = np.concatenate([source.polys[i, : source.nverts[i]] for i in range(len(source.polys))])
+    pts = np.asarray(source.polys, dtype=np.float64).reshape(-1, 3)   # a triangle repeats its 3rd vertex
     xy = frame.local(pts)[:, :2]
     return xy.min(axis=0), xy.max(axis=0)
 
@@ -446,12 +446,15 @@ def _resample(img: np.ndarray, cx: np.ndarray, cy: np.ndarray) -> np.ndarray:
     return rows[:, y0] * (1.0 - fy)[None, :] + rows[:, y1] * fy[None, :]
 
 
+def polygon_triangles(polys: np.ndarray, nverts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Triangles (m,3,3) of polygons (k,4,3) (a quad gives two), and the polygon of each (m,)."""
+    quad = np.nonzero(np.asarray(nverts) == 4)[0]
+    tris = np.concatenate([polys[:, [0, 1, 2]], polys[quad][:, [0, 2, 3]]])
+    return tris, np.concatenate([np.arange(len(polys)), quad])
+
+
 def _source_triangles(frame: Frame, source: Source) -> tuple[np.ndarray, np.ndarray]:
     """The source's polygons drawn orthographically along d: (k,3,2) triangles and values."""
-    tris, vals = [], []
-    for i in range(len(source.polys)):
-        xy = frame.local(source.polys[i, : source.nverts[i]])[:, :2]
-        for j in range(1, source.nverts[i] - 1):
-            tris.append(np.stack([xy[0], xy[j], xy[j + 1]]))
-            vals.append(source.values[i])
-    return np.array(tris).reshape(-1, 3, 2), np.array(vals, dtype=np.float64)
+    tris, owner = polygon_triangles(np.asarray(source.polys, dtype=np.float64), source.nverts)
+    xy = frame.local(tris.reshape(-1, 3))[:, :2].reshape(-1, 3, 2)
+    return xy, np.asarray(source.values, dtype=np.float64)[owner]

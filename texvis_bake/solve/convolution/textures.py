@@ -20,11 +20,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ...prepare.elements import descend, quad_inverse_bilinear
 from ...prepare.hierarchy import Hierarchy
 from ...prepare.lights import Directional
 from ..formfactor import points_to_polygons
 from .decide import Plan
-from .mask import MaskTimes, ShadowMask, shadow_mask
+from .mask import MaskTimes, ShadowMask, make_frame, shadow_mask
 
 GRID_MAX = 20
 
@@ -43,6 +44,8 @@ class ConvLink:
     # one's radiosity over the cluster's mean, for the unoccluded form factor.
     src_polys: np.ndarray | None = None
     src_nverts: np.ndarray | None = None
+    src_normals: np.ndarray | None = None
+    src_centres: np.ndarray | None = None
     src_weights: np.ndarray | None = None
 
 
@@ -118,8 +121,8 @@ class ConvTextures:
                 mean = float(b_node[p.emit] @ lum)
                 src.polys, src.nverts = pt.verts[pids], pt.nverts[pids].astype(np.int64)
                 src.values = np.maximum(pb, 0.0) if np.any(pb > 0) else np.ones(len(pids))
-                cluster_src = (pt.verts[pids], pt.nverts[pids].astype(np.int8),
-                               (pb / mean) if mean > 0 else np.ones(len(pids)))
+                cluster_src = (pt.verts[pids], pt.nverts[pids].astype(np.int8), pt.normal[pids],
+                               pt.centroid()[pids], (pb / mean) if mean > 0 else np.ones(len(pids)))
             elif not src.distant:
                 leaves = _leaves_below(h, np.array([p.emit]))[1]
                 src.polys = nd.verts[leaves]
@@ -128,7 +131,6 @@ class ConvTextures:
                 src.values = np.maximum(vals, 0.0) if np.any(vals > 0) else np.ones(len(leaves))
                 if dirl is not None and len(self.entry_leaf) and np.isin(leaves, self.entry_leaf).any() and np.any(vals > 0):
                     src.value_fn = self._source_radiosity(h, dirl, p.emit, b_node)
-            from .mask import make_frame
             frame = make_frame(src, p.recv_poly, p.recv_nv)
             self.seconds_other += time.perf_counter() - t0
             mask, times = shadow_mask(frame, src, p.recv_poly, p.recv_nv, p.sub_blockers, p.n,
@@ -140,14 +142,12 @@ class ConvTextures:
             link = ConvLink(p.recv, p.emit, mask, times.sub_blockers, p.penumbra_error_m, p.predicted_s,
                             times, src.value_fn is not None)
             if cluster_src is not None:
-                link.src_polys, link.src_nverts, link.src_weights = cluster_src
+                link.src_polys, link.src_nverts, link.src_normals, link.src_centres, link.src_weights = cluster_src
             self.links.append(link)
 
     def _source_radiosity(self, h: Hierarchy, dirl: Directional, node: int, b_node: np.ndarray):
         """f(points (k,3)) -> luminance (k,) of the radiosity on element ``node``: each leaf's
         uniform part plus its textures evaluated at the points."""
-        from ...prepare.elements import descend, quad_inverse_bilinear
-
         nd = h.nodes
         lum = np.array([0.2126, 0.7152, 0.0722])
         tex_mean = self.leaf_irradiance(b_node, dirl, len(b_node))
@@ -231,14 +231,10 @@ class ConvTextures:
             lk = self.links[li]
             m = np.nonzero(link_ids == li)[0]
             k = len(lk.src_polys)
-            from ...prepare.patches import polygon_area_normal
-            from ...prepare.elements import polygon_centroid_area
-            _, pn = polygon_area_normal(lk.src_polys, lk.src_nverts)
-            pc, _ = polygon_centroid_area(lk.src_polys, lk.src_nverts)
             pts = np.repeat(points[m], k, axis=0)
             nrm = np.repeat(normals[m], k, axis=0)
             f = points_to_polygons(pts, nrm, np.tile(lk.src_polys, (len(m), 1, 1)), np.tile(lk.src_nverts, len(m)),
-                                   np.tile(pn, (len(m), 1)), np.tile(pc, (len(m), 1)))
+                                   np.tile(lk.src_normals, (len(m), 1)), np.tile(lk.src_centres, (len(m), 1)))
             out[m] = (f.reshape(len(m), k) * lk.src_weights[None, :]).sum(axis=1)
         dist = emit < 0
         if np.any(dist):
@@ -249,9 +245,11 @@ class ConvTextures:
     # ------------------------------------------------------------------ solving / reading
     def source_values(self, b_node: np.ndarray, dirl: Directional) -> np.ndarray:
         """(links, 3): B_S (W/m^2) of each link's source; a distant light: its irradiance."""
-        out = np.zeros((len(self.links), 3))
-        for i, lk in enumerate(self.links):
-            out[i] = b_node[lk.emit] if lk.emit >= 0 else dirl.irradiance[-lk.emit - 1]
+        emit = np.array([lk.emit for lk in self.links], dtype=np.int64)
+        out = np.zeros((len(emit), 3))
+        out[emit >= 0] = b_node[emit[emit >= 0]]
+        if np.any(emit < 0):
+            out[emit < 0] = dirl.irradiance[-emit[emit < 0] - 1]
         return out
 
     def leaf_irradiance(self, b_node: np.ndarray, dirl: Directional, n_nodes: int) -> np.ndarray:
