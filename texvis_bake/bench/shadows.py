@@ -103,7 +103,7 @@ def _scene(name: str):
     return read_scene(path), "occluder sample (a floating blocker over a floor, 1 area light)"
 
 
-def shadows(scene_name: str = "office", reference_samples: int = 512, points: int = 6000,
+def shadows(scene_name: str = "office", reference_samples: int = 2048, points: int = 6000,
             max_seconds: float = 240.0) -> dict:
     from ..config import SolverConfig
     from ..prepare import prepare

@@ -319,14 +319,19 @@ def _aggregate_clusters(nd: Nodes, n0: int, patches: Patches) -> None:
         np.maximum.at(nd.patch_hi, par, nd.patch_hi[ids])
         np.maximum.at(nd.rho_max, par, nd.rho_max[ids])
     nd.centre[clusters] = 0.5 * (nd.lo[clusters] + nd.hi[clusters])
-    # Sample points: centroids of the patches at area quantiles 1/8, 3/8, 5/8, 7/8 of the range.
+    # Sample points at area quantiles 1/8, 3/8, 5/8, 7/8 of the range: in the patch the quantile
+    # falls in, the centroid of the quarter it falls in (not the patch centroid: a cluster made of
+    # one large patch gets four distinct points, and an object standing on the middle of a desk
+    # does not hide all of them).
     cum = np.concatenate([[0.0], np.cumsum(patches.area)])
     lo, hi = nd.patch_lo[clusters], nd.patch_hi[clusters]
     q = np.array([0.125, 0.375, 0.625, 0.875])
     target = cum[lo][:, None] + q[None, :] * (cum[hi] - cum[lo])[:, None]
     pick = np.clip(np.searchsorted(cum, target, side="right") - 1, lo[:, None], hi[:, None] - 1)
-    pc = patches.centroid()
-    nd.samples[clusters] = pc[pick]
+    within = (target - cum[pick]) / np.maximum(patches.area[pick], 1e-300)
+    quarter = np.clip((4.0 * within).astype(np.int64), 0, 3)
+    quarter_centroids, _ = element_samples(patches.verts, patches.nverts)     # (p,4,3)
+    nd.samples[clusters] = quarter_centroids[pick, quarter]
     nd.sample_n[clusters] = patches.normal[pick]
     nd.sample_w[clusters] = 0.25
 
