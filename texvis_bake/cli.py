@@ -10,7 +10,7 @@ import dataclasses
 import sys
 from typing import get_type_hints
 
-from .config import BakeJob, LoadOptions, SolverConfig, describe, load_pipeline, with_overrides
+from .config import BakeJob, LightmapOptions, LoadOptions, SolverConfig, describe, load_pipeline, with_overrides
 from .errors import TexvisError
 
 
@@ -47,11 +47,15 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("-q", "--quiet", action="store_true", help="no progress display")
     _add_params(b, LoadOptions, "scene loading")
     _add_params(b, SolverConfig, "solver (SI units; 'auto' defaults scale with the scene)")
+    _add_params(b, LightmapOptions, "lightmap atlas")
     bench = sub.add_parser("bench", help="benchmarks (printed tables, not timed tests)")
-    bench.add_argument("name", choices=["solve", "conv-link", "shadows"],
+    bench.add_argument("name", choices=["solve", "conv-link", "shadows", "atlas"],
                        help="solve: scaling on generated rooms; conv-link: one 256^2 convolution link; "
-                            "shadows: office with/without convolution links against a reference")
-    bench.add_argument("--sizes", default="1000,4000,16000,64000", help="polygon counts")
+                            "shadows: office with/without convolution links against a reference; "
+                            "atlas: lightmap atlas + texels + files, cold and cached "
+                            "(--sizes in triangles, default 20000,70000)")
+    bench.add_argument("--sizes", default=None, help="polygon counts (solve; default "
+                       "1000,4000,16000,64000) or triangle counts (atlas; default 20000,70000)")
     bench.add_argument("--repeat", type=int, default=1, help="runs per size (median reported)")
     return p
 
@@ -68,7 +72,7 @@ def _jobs_from_args(args: argparse.Namespace) -> list[BakeJob]:
     out = []
     for job in jobs:
         job = dataclasses.replace(job, **{k: v for k, v in overrides.items() if v is not None})
-        for cls, field_name in ((LoadOptions, "load"), (SolverConfig, "solver")):
+        for cls, field_name in ((LoadOptions, "load"), (SolverConfig, "solver"), (LightmapOptions, "atlas")):
             vals = {k.split(".", 1)[1]: v for k, v in vars(args).items()
                     if k.startswith(cls.__name__ + ".") and v is not None}
             if vals:
@@ -107,9 +111,14 @@ def main(argv: list[str] | None = None) -> int:
                 for name in ("office", "occluder"):
                     shadows.print_shadows(shadows.shadows(name))
                 return 0
+            if args.name == "atlas":
+                from .bench import atlas
+
+                return atlas.main([int(s) for s in (args.sizes or "20000,70000").split(",")])
             from .bench import solve_scaling
 
-            return solve_scaling.main([int(s) for s in args.sizes.split(",")], args.repeat)
+            return solve_scaling.main([int(s) for s in (args.sizes or "1000,4000,16000,64000").split(",")],
+                                      args.repeat)
     except TexvisError as exc:
         print(f"texvis-bake: error: {exc}", file=sys.stderr)
         return 2

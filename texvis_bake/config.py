@@ -97,6 +97,20 @@ class SolverConfig:
 
 
 @dataclass(frozen=True)
+class LightmapOptions:
+    """The lightmap atlas (bake stage)."""
+
+    lightmap: str = param(
+        "", "", "Write the lightmap here (.exr, linear float irradiance W/m^2) and an 8-bit sRGB "
+        "PNG beside it ('' for none). See the README for the encoding.")
+    texels_per_m: float | None = param(
+        None, "1/m", "Lightmap texel density. Default: about a 1024^2 atlas for the scene's "
+        "receiving area; lowered when the charts would not fit atlas_max_size.", minimum=1e-9)
+    atlas_max_size: int = param(4096, "", "Largest atlas side in texels.", minimum=16, maximum=16384)
+    padding: int = param(2, "", "Texels between charts (filled by dilation).", minimum=1, maximum=16)
+
+
+@dataclass(frozen=True)
 class BakeJob:
     """One bake in a pipeline file: ``[bake]`` plus the ``[load]`` and ``[solver]`` sections."""
 
@@ -106,6 +120,7 @@ class BakeJob:
     overwrite: bool = param(False, "", "Replace existing outputs.")
     load: LoadOptions = field(default_factory=LoadOptions)
     solver: SolverConfig = field(default_factory=SolverConfig)
+    atlas: LightmapOptions = field(default_factory=LightmapOptions)
 
 
 def _check_value(owner: str, f: dataclasses.Field, value: Any, typ: Any) -> Any:
@@ -200,14 +215,17 @@ def load_pipeline(path: str | Path) -> list[BakeJob]:
         owner = f"{path}" if len(tables) == 1 else f"{path}: jobs[{i}]"
         table = dict(table)
         bake = table.pop("bake", {})
+        lightmap = {k: bake.pop(k) for k in [f.name for f in fields(LightmapOptions)] if k in bake}
         merged = {**bake, **{k: table.pop(k) for k in ("load", "solver") if k in table}}
         if table:
             raise ConfigError(f"{owner}: unknown section {next(iter(table))!r} "
                               "(known: bake, load, solver)")
         job = build(BakeJob, merged, owner)
+        job = dataclasses.replace(job, atlas=build(LightmapOptions, lightmap, f"{owner} [bake]"))
         resolve = lambda p: str((path.parent / p).resolve()) if p else p  # noqa: E731
         jobs.append(dataclasses.replace(job, scene=resolve(job.scene), output=resolve(job.output),
-                                        report=resolve(job.report)))
+                                        report=resolve(job.report),
+                                        atlas=dataclasses.replace(job.atlas, lightmap=resolve(job.atlas.lightmap))))
     return jobs
 
 

@@ -39,3 +39,7 @@ class ConfigError(TexvisError):
 
 class LimitError(TexvisError):
     """A bake hit a resource limit and stopped early."""
+
+
+class BakeError(TexvisError):
+    """A bake-stage product could not be made (for example the lightmap atlas does not fit)."""

@@ -6,9 +6,12 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .bake.vertex_colors import bake_vertex_colors
+from .bake.atlas import build_atlas
+from .bake.lightmap import auto_density, bake_lightmap, png_scale_w_m2, receiving_triangles
 from .config import BakeJob
 from .errors import ConfigError, WriteError
 from .io import read_scene, writer_for
+from .io.images import write_exr, write_png
 from .outputs import check_writable
 from .prepare import prepare
 from .progress import Progress
@@ -36,6 +39,12 @@ def run_bake(job: BakeJob, progress: Progress | None = None) -> BakeResult:
     check_writable(out, job.overwrite)
     if job.report:
         check_writable(job.report, job.overwrite)
+    lightmap_path = Path(job.atlas.lightmap) if job.atlas.lightmap else None
+    if lightmap_path is not None:
+        if lightmap_path.suffix.lower() != ".exr":
+            raise ConfigError(f"--lightmap {lightmap_path}: the lightmap is written as .exr (a PNG goes beside it)")
+        check_writable(lightmap_path, job.overwrite)
+        check_writable(lightmap_path.with_suffix(".png"), job.overwrite)
     times: dict[str, float] = {}
     t0 = time.perf_counter()
     progress.update("loading", force=True)
@@ -56,6 +65,9 @@ def run_bake(job: BakeJob, progress: Progress | None = None) -> BakeResult:
         progress.update("baking vertex colours", force=True)
         baked = bake_vertex_colors(solution)
         times["bake"] = time.perf_counter() - t
+        lightmap_info = None
+        if lightmap_path is not None:
+            lightmap_info = _bake_lightmap(job, scene, solution, lightmap_path, times, progress)
         t = time.perf_counter()
         progress.update(f"writing {out.name}", force=True)
         writer(out, baked, scene, overwrite=job.overwrite)
@@ -63,9 +75,38 @@ def run_bake(job: BakeJob, progress: Progress | None = None) -> BakeResult:
         times["total"] = time.perf_counter() - t0
         report = build_report(job=job, scene=scene, prepared=prepared, solution=solution,
                               times=times, output=str(out))
+        if lightmap_info is not None:
+            report["lightmap"] = lightmap_info
         if job.report:
             write_report(job.report, report, overwrite=job.overwrite)
     finally:
         prepared.close()
         progress.done()
     return BakeResult(report, solution)
+
+
+def _bake_lightmap(job: BakeJob, scene, solution, path: Path, times: dict, progress: Progress) -> dict:
+    """Atlas, texels and the EXR + PNG files; returns the report's ``lightmap`` section."""
+    opts = job.atlas
+    mask = receiving_triangles(scene)
+    density = opts.texels_per_m or auto_density(scene, mask)
+    t = time.perf_counter()
+    progress.update("lightmap atlas (xatlas)", force=True)
+    atlas = build_atlas(scene, density, opts.atlas_max_size, opts.padding, job.solver.threads, mask)
+    times["atlas"] = time.perf_counter() - t
+    t = time.perf_counter()
+    progress.update("lightmap texels", force=True)
+    lm = bake_lightmap(solution, atlas, mask)
+    times["texels"] = time.perf_counter() - t
+    t = time.perf_counter()
+    scale = png_scale_w_m2(solution.params.display_white_w_m2)
+    write_exr(path, lm.irradiance_w_m2, overwrite=job.overwrite)
+    png = path.with_suffix(".png")
+    write_png(png, lm.irradiance_w_m2, scale, overwrite=job.overwrite)
+    times["lightmap_files"] = time.perf_counter() - t
+    return {"exr": str(path), "png": str(png), "width": atlas.width, "height": atlas.height,
+            "texels_per_m": atlas.texels_per_m, "texels_per_m_requested": density,
+            "padding": atlas.padding, "covered_fraction": float(lm.covered.mean()),
+            "filled_fraction": float(lm.filled.mean()), "charts_cached": atlas.charts_cached,
+            "charts_computed": atlas.charts_computed, "png_scale_w_m2": scale,
+            "holds": "irradiance W/m^2 (light the renderer multiplies by albedo; emission not included)"}
