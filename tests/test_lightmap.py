@@ -78,7 +78,8 @@ def test_thin_and_tiny_triangles_get_texels():
 
 def test_cli_writes_exr_and_png(tmp_path, samples_dir):
     from texvis_bake.cli import main
-    from texvis_bake.io.images import read_image, linear_to_srgb
+    from texvis_bake.io.images import read_image
+    from texvis_bake.io.textures import linear_to_srgb
 
     exr = tmp_path / "lm.exr"
     rc = main(["bake", str(samples_dir / "occluder_floor.usda"), "-o", str(tmp_path / "o.usda"),

@@ -8,7 +8,7 @@ from pathlib import Path
 from .bake.vertex_colors import bake_vertex_colors
 from .bake.atlas import build_atlas
 from .bake.lightmap import auto_density, bake_lightmap, png_scale_w_m2, receiving_triangles
-from .config import BakeJob
+from .config import BakeJob, LightmapOptions
 from .errors import ConfigError, WriteError
 from .io import read_scene, writer_for
 from .io.images import write_exr, write_png
@@ -67,7 +67,8 @@ def run_bake(job: BakeJob, progress: Progress | None = None) -> BakeResult:
         times["bake"] = time.perf_counter() - t
         lightmap_info = None
         if lightmap_path is not None:
-            lightmap_info = _bake_lightmap(job, scene, solution, lightmap_path, times, progress)
+            lightmap_info = bake_lightmap_files(job.atlas, job.solver.threads, solution, lightmap_path,
+                                                times, progress, job.overwrite)
         t = time.perf_counter()
         progress.update(f"writing {out.name}", force=True)
         writer(out, baked, scene, overwrite=job.overwrite)
@@ -85,14 +86,17 @@ def run_bake(job: BakeJob, progress: Progress | None = None) -> BakeResult:
     return BakeResult(report, solution)
 
 
-def _bake_lightmap(job: BakeJob, scene, solution, path: Path, times: dict, progress: Progress) -> dict:
-    """Atlas, texels and the EXR + PNG files; returns the report's ``lightmap`` section."""
-    opts = job.atlas
+def bake_lightmap_files(opts: LightmapOptions, threads: int, solution, path: Path, times: dict,
+                        progress: Progress | None = None, overwrite: bool = False) -> dict:
+    """Atlas, texels and the EXR + PNG files; adds their seconds to ``times`` ('atlas',
+    'texels', 'lightmap_files') and returns the report's ``lightmap`` section."""
+    progress = progress or Progress(False)
+    scene = solution.prepared.scene
     mask = receiving_triangles(scene)
     density = opts.texels_per_m or auto_density(scene, mask)
     t = time.perf_counter()
     progress.update("lightmap atlas (xatlas)", force=True)
-    atlas = build_atlas(scene, density, opts.atlas_max_size, opts.padding, job.solver.threads, mask)
+    atlas = build_atlas(scene, density, opts.atlas_max_size, opts.padding, threads, mask)
     times["atlas"] = time.perf_counter() - t
     t = time.perf_counter()
     progress.update("lightmap texels", force=True)
@@ -100,13 +104,14 @@ def _bake_lightmap(job: BakeJob, scene, solution, path: Path, times: dict, progr
     times["texels"] = time.perf_counter() - t
     t = time.perf_counter()
     scale = png_scale_w_m2(solution.params.display_white_w_m2)
-    write_exr(path, lm.irradiance_w_m2, overwrite=job.overwrite)
+    write_exr(path, lm.irradiance_w_m2, overwrite=overwrite)
     png = path.with_suffix(".png")
-    write_png(png, lm.irradiance_w_m2, scale, overwrite=job.overwrite)
+    write_png(png, lm.irradiance_w_m2, scale, overwrite=overwrite)
     times["lightmap_files"] = time.perf_counter() - t
     return {"exr": str(path), "png": str(png), "width": atlas.width, "height": atlas.height,
             "texels_per_m": atlas.texels_per_m, "texels_per_m_requested": density,
             "padding": atlas.padding, "covered_fraction": float(lm.covered.mean()),
-            "filled_fraction": float(lm.filled.mean()), "charts_cached": atlas.charts_cached,
+            "filled_fraction": float(lm.filled.mean()),
+            "covered_texels": int(lm.covered.sum()), "charts_cached": atlas.charts_cached,
             "charts_computed": atlas.charts_computed, "png_scale_w_m2": scale,
             "holds": "irradiance W/m^2 (light the renderer multiplies by albedo; emission not included)"}

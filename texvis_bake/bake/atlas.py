@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..cache import cache_root
 from ..errors import BakeError
 
 CHARTS_VERSION = 1           # bump when the chart computation changes (invalidates the cache)
@@ -50,8 +51,7 @@ class Atlas:
 
 
 def cache_dir() -> Path:
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return Path(base) / "texvis-bake" / "charts"
+    return cache_root() / "charts"
 
 
 def _weld(positions: np.ndarray, triangles: np.ndarray):
@@ -81,8 +81,7 @@ def object_charts(pos: np.ndarray, tris: np.ndarray) -> np.ndarray:
     vmap, idx, uv = atlas[0]
     size = np.array([atlas.width, atlas.height], dtype=np.float64)
     uv_m = uv.astype(np.float64) * size / _CHART_DENSITY
-    # xatlas may reorder nothing but may split vertices: map back through its index buffer,
-    # which keeps the input triangle order.
+    # xatlas splits vertices along seams; its index buffer keeps the input triangle order.
     return uv_m[idx].astype(np.float32)
 
 

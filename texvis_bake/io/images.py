@@ -12,11 +12,7 @@ import numpy as np
 
 from ..errors import ReadError, WriteError
 from ..outputs import atomic_path
-
-
-def linear_to_srgb(c: np.ndarray) -> np.ndarray:
-    c = np.clip(np.asarray(c, dtype=np.float64), 0.0, 1.0)
-    return np.where(c <= 0.0031308, 12.92 * c, 1.055 * c ** (1 / 2.4) - 0.055)
+from .textures import linear_to_srgb
 
 
 def _write(path: Path, pixels: np.ndarray, fmt, attrs: dict, overwrite: bool) -> None:

@@ -275,7 +275,7 @@ def build_hierarchy(patches: Patches) -> Hierarchy:
     patch_node[pid] = elem
 
     # Cluster aggregates, children before parents (reverse breadth-first order).
-    _aggregate_clusters(nodes, n0, patches)
+    _aggregate_clusters(nodes, n0, patches, patch_node)
     # Clusters are numbered before any split element, so ids < n0 index this table.
     projected = projected_area(nodes.patch_lo[:n0], nodes.patch_hi[:n0], patches.normal, patches.area)
     planar = _planar(nodes, n0, patches)
@@ -303,7 +303,7 @@ def _planar(nd: Nodes, n0: int, patches: Patches) -> np.ndarray:
     return out
 
 
-def _aggregate_clusters(nd: Nodes, n0: int, patches: Patches) -> None:
+def _aggregate_clusters(nd: Nodes, n0: int, patches: Patches, patch_node: np.ndarray) -> None:
     clusters = np.nonzero(nd.kind[:n0] == CLUSTER)[0]
     nd.lo[clusters] = np.inf
     nd.hi[clusters] = -np.inf
@@ -330,8 +330,8 @@ def _aggregate_clusters(nd: Nodes, n0: int, patches: Patches) -> None:
     pick = np.clip(np.searchsorted(cum, target, side="right") - 1, lo[:, None], hi[:, None] - 1)
     within = (target - cum[pick]) / np.maximum(patches.area[pick], 1e-300)
     quarter = np.clip((4.0 * within).astype(np.int64), 0, 3)
-    quarter_centroids, _ = element_samples(patches.verts, patches.nverts)     # (p,4,3)
-    nd.samples[clusters] = quarter_centroids[pick, quarter]
+    # A patch root element's own samples are the centroids of its quarters.
+    nd.samples[clusters] = nd.samples[patch_node[pick], quarter]
     nd.sample_n[clusters] = patches.normal[pick]
     nd.sample_w[clusters] = 0.25
 

@@ -110,6 +110,13 @@ def emitter_box(e, lo, hi, rlo, rhi, dir_direction, far):
 
 
 @njit(cache=True, inline="always")
+def own_surface(xlo, xhi, r_plo, r_phi, e_plo, e_phi):
+    """Node patch range [xlo, xhi) lies within the receiver's or the emitter's (e_plo < 0: a
+    directional emitter has none): the link's own surfaces never block it."""
+    return (xlo >= r_plo and xhi <= r_phi) or (e_plo >= 0 and xlo >= e_plo and xhi <= e_phi)
+
+
+@njit(cache=True, inline="always")
 def cannot_block(blo, bhi, slo, shi, lines, nl, rc, rn, use_r, ec, en, use_e, tol):
     """True when box (blo, bhi) lies outside the shaft, or on or behind the receiver's plane
     (``use_r``) or the emitter's plane (``use_e``): a ray between the ends cannot meet it."""
@@ -156,8 +163,7 @@ def blocker_candidates(recv, emit, kind, lo, hi, normal, centre, first_child, n_
             x = stack[top]
             xlo = patch_lo[x]
             xhi = patch_hi[x]
-            # The link's own surfaces never block it.
-            if (xlo >= r_plo and xhi <= r_phi) or (e_plo >= 0 and xlo >= e_plo and xhi <= e_phi):
+            if own_surface(xlo, xhi, r_plo, r_phi, e_plo, e_phi):
                 continue
             if cannot_block(lo[x], hi[x], slo, shi, lines, nl, centre[r], normal[r], use_r, centre[ee],
                             normal[ee], use_e, tol):

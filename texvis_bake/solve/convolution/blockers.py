@@ -19,7 +19,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-from ..shaft import _outside, _shaft_lines, cannot_block, emitter_box
+from ..shaft import _outside, _shaft_lines, cannot_block, emitter_box, own_surface
 
 CLUSTER = 1
 MAX_BLOCKERS = 128
@@ -168,7 +168,7 @@ def select_blockers(recv, emit, rpoly, rnv, rnormal, rcentre, kind, lo, hi, norm
             x = stack[top]
             xlo = patch_lo[x]
             xhi = patch_hi[x]
-            if (xlo >= r_plo and xhi <= r_phi) or (e_plo >= 0 and xlo >= e_plo and xhi <= e_phi):
+            if own_surface(xlo, xhi, r_plo, r_phi, e_plo, e_phi):
                 continue
             if cannot_block(lo[x], hi[x], slo, shi, lines, nl, rc, rn, True, centre[ee], normal[ee], use_e, tol):
                 continue

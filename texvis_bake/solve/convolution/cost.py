@@ -16,12 +16,13 @@ import numpy as np
 import scipy
 import scipy.fft as sfft
 
+from ...cache import cache_root
+
 _cached: float | None = None
 
 
 def _cache_file() -> Path:
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return Path(base) / "texvis-bake" / "fft_cost.json"
+    return cache_root() / "fft_cost.json"
 
 
 def _key() -> str:
