@@ -196,3 +196,76 @@ def write_gltf(path: Path, *, binary: bool = False, nan: bool = False) -> Path:
     out += struct.pack("<II", len(js), 0x4E4F534A) + js + struct.pack("<II", len(bin_), 0x004E4942) + bin_
     path.write_bytes(out)
     return path
+
+
+def write_textured_room(path: Path, *, with_st1: bool = False, box: bool = True) -> Path:
+    """Meters, Y up: a 2 m floor with a checker texture (faceVarying st), a grey box on it
+    (no UVs), a RectLight above and a camera. ``with_st1``: the floor also has a second UV set."""
+    import OpenImageIO as oiio
+    from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdShade
+
+    checker = np.zeros((8, 8, 3), dtype=np.uint8)
+    checker[(np.add.outer(np.arange(8), np.arange(8)) % 2) == 0] = (200, 180, 60)
+    checker[(np.add.outer(np.arange(8), np.arange(8)) % 2) == 1] = (40, 90, 200)
+    buf = oiio.ImageBuf(oiio.ImageSpec(8, 8, 3, oiio.UINT8))
+    buf.set_pixels(oiio.ROI(0, 8, 0, 8), checker)
+    buf.write(str(path.parent / "checker.png"))
+
+    stage = Usd.Stage.CreateNew(str(path))
+    UsdGeom.SetStageMetersPerUnit(stage, 1.0)
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+    world = UsdGeom.Xform.Define(stage, "/World")
+    stage.SetDefaultPrim(world.GetPrim())
+    mat = UsdShade.Material.Define(stage, "/World/Looks/checker")
+    sh = UsdShade.Shader.Define(stage, "/World/Looks/checker/pbr")
+    sh.CreateIdAttr("UsdPreviewSurface")
+    rd = UsdShade.Shader.Define(stage, "/World/Looks/checker/st")
+    rd.CreateIdAttr("UsdPrimvarReader_float2")
+    rd.CreateInput("varname", Sdf.ValueTypeNames.String).Set("st")
+    tex = UsdShade.Shader.Define(stage, "/World/Looks/checker/tex")
+    tex.CreateIdAttr("UsdUVTexture")
+    tex.CreateInput("file", Sdf.ValueTypeNames.Asset).Set("./checker.png")
+    tex.CreateInput("st", Sdf.ValueTypeNames.Float2).ConnectToSource(rd.CreateOutput("result", Sdf.ValueTypeNames.Float2))
+    sh.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).ConnectToSource(
+        tex.CreateOutput("rgb", Sdf.ValueTypeNames.Float3))
+    mat.CreateSurfaceOutput().ConnectToSource(sh.ConnectableAPI(), "surface")
+    grey = UsdShade.Material.Define(stage, "/World/Looks/grey")
+    gs = UsdShade.Shader.Define(stage, "/World/Looks/grey/pbr")
+    gs.CreateIdAttr("UsdPreviewSurface")
+    gs.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(0.6, 0.6, 0.6))
+    grey.CreateSurfaceOutput().ConnectToSource(gs.ConnectableAPI(), "surface")
+
+    floor = UsdGeom.Mesh.Define(stage, "/World/floor")
+    floor.CreatePointsAttr([Gf.Vec3f(-1, 0, -1), Gf.Vec3f(1, 0, -1), Gf.Vec3f(1, 0, 1), Gf.Vec3f(-1, 0, 1),
+                            Gf.Vec3f(0, 0, -1), Gf.Vec3f(0, 0, 1)])
+    floor.CreateFaceVertexCountsAttr([4, 4])
+    floor.CreateFaceVertexIndicesAttr([0, 3, 5, 4, 4, 5, 2, 1])
+    pv = UsdGeom.PrimvarsAPI(floor)
+    st = pv.CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray, UsdGeom.Tokens.faceVarying)
+    st.Set([(0, 0), (0, 2), (1, 2), (1, 0), (1, 0), (1, 2), (2, 2), (2, 0)])
+    if with_st1:
+        st1 = pv.CreatePrimvar("st1", Sdf.ValueTypeNames.TexCoord2fArray, UsdGeom.Tokens.faceVarying)
+        st1.Set([(0.05, 0.05), (0.05, 0.95), (0.45, 0.95), (0.45, 0.05),
+                 (0.55, 0.05), (0.55, 0.95), (0.95, 0.95), (0.95, 0.05)])
+    UsdShade.MaterialBindingAPI.Apply(floor.GetPrim()).Bind(mat)
+    if box:
+        cube = UsdGeom.Cube.Define(stage, "/World/box")
+        cube.CreateSizeAttr(0.5)
+        UsdGeom.Xformable(cube).AddTranslateOp().Set(Gf.Vec3d(0.2, 0.25, 0.1))
+        UsdShade.MaterialBindingAPI.Apply(cube.GetPrim()).Bind(grey)
+    light = UsdLux.RectLight.Define(stage, "/World/light")
+    light.CreateWidthAttr(0.6)
+    light.CreateHeightAttr(0.6)
+    light.CreateIntensityAttr(20.0)
+    lx = UsdGeom.Xformable(light)
+    lx.AddTranslateOp().Set(Gf.Vec3d(0, 1.5, 0))
+    lx.AddRotateXOp().Set(-90.0)                # RectLight emits down its -Z: turned to face -Y
+    cam = UsdGeom.Camera.Define(stage, "/World/cam")
+    cam.CreateFocalLengthAttr(24.0)
+    cam.CreateHorizontalApertureAttr(36.0)
+    cam.CreateVerticalApertureAttr(24.0)
+    cx = UsdGeom.Xformable(cam)
+    cx.AddTranslateOp().Set(Gf.Vec3d(0, 1.6, 2.6))
+    cx.AddRotateXOp().Set(-30.0)
+    stage.GetRootLayer().Save()
+    return path

@@ -25,7 +25,7 @@ def baked(tmp_path_factory):
     scene = SAMPLES / "cornell_box.usda"
     before = _sha(scene)
     out, rep = d / "cornell.usda", d / "cornell.json"
-    assert main(["bake", str(scene), "-o", str(out), "--report", str(rep), "--quiet"]) == 0
+    assert main(["bake", str(scene), "-o", str(out), "--report", str(rep), "--quiet", "--vertex-colors"]) == 0
     return scene, before, out, rep
 
 

@@ -49,6 +49,15 @@ def build_parser() -> argparse.ArgumentParser:
     _add_params(b, SolverConfig, "solver (SI units; 'auto' defaults scale with the scene)")
     _add_params(b, LightmapOptions, "lightmap atlas")
     bench = sub.add_parser("bench", help="benchmarks (printed tables, not timed tests)")
+    pv = sub.add_parser("preview", help="render a lightmapped USD/glTF output to a PNG (headless OpenGL)")
+    pv.add_argument("asset", help="a texvis-bake output (.usda/.usdc/.usdz, .gltf/.glb)")
+    pv.add_argument("-o", "--output", required=True, help="the image (.png, 8-bit sRGB)")
+    pv.add_argument("--camera", default=None, help="camera name (prim path or its last part); 'auto' frames "
+                    "the scene (default: the file's first camera, else auto)")
+    pv.add_argument("--exposure", type=float, default=0.0, metavar="EV",
+                    help="exposure in stops (display value x 2^EV; 0: display white = 1.0)")
+    pv.add_argument("--size", default="512x512", metavar="WxH", help="image size in pixels (default 512x512)")
+    pv.add_argument("--overwrite", action="store_true", help="replace an existing image")
     bench.add_argument("name", choices=["solve", "conv-link", "shadows", "atlas"],
                        help="solve: scaling on generated rooms; conv-link: one 256^2 convolution link; "
                             "shadows: office with/without convolution links against a reference; "
@@ -98,6 +107,14 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"baked {r['input']['file']} -> {r['output']}: {h['leaf_elements']:,} elements, "
                       f"{h['links']['total']:,} links ({conv} convolution), {r['solve']['iterations']} "
                       f"iterations, {r['times_s']['total']:.2f} s")
+            return 0
+        if args.command == "preview":
+            from .preview.render import parse_size, preview_file
+
+            info = preview_file(args.asset, args.output, camera=args.camera, exposure_ev=args.exposure,
+                                size=parse_size(args.size), overwrite=args.overwrite)
+            print(f"preview {args.asset} -> {args.output}: camera {info['camera']}, "
+                  f"{info['size'][0]}x{info['size'][1]}, {info['triangles']:,} triangles")
             return 0
         if args.command == "bench":
             if args.name == "conv-link":

@@ -102,12 +102,22 @@ class LightmapOptions:
 
     lightmap: str = param(
         "", "", "Write the lightmap here (.exr, linear float irradiance W/m^2) and an 8-bit sRGB "
-        "PNG beside it ('' for none). See the README for the encoding.")
+        "PNG beside it. Default: OUT_lightmap.exr beside a .usda/.usdc/.gltf output; only inside "
+        "a .usdz or .glb. See the README for the encoding.")
     texels_per_m: float | None = param(
         None, "1/m", "Lightmap texel density. Default: about a 1024^2 atlas for the scene's "
         "receiving area; lowered when the charts would not fit atlas_max_size.", minimum=1e-9)
     atlas_max_size: int = param(4096, "", "Largest atlas side in texels.", minimum=16, maximum=16384)
     padding: int = param(2, "", "Texels between charts (filled by dilation).", minimum=1, maximum=16)
+    reuse_uv: bool = param(
+        False, "", "Use the input's second UV set (USD primvars:st1, glTF TEXCOORD_1) as the lightmap "
+        "layout instead of unwrapping with xatlas (it must lie in [0,1] without overlaps).")
+    unlit: bool = param(
+        False, "", "glTF: KHR_materials_unlit materials with the radiosity baked into the base colour "
+        "(for viewers without MOZ_lightmap support) instead of base colour x lightmap.")
+    vertex_colors: bool = param(
+        False, "", "USD: write the solver's element mesh with per-vertex radiosity (displayColor) "
+        "instead of the lightmapped asset.")
 
 
 @dataclass(frozen=True)

@@ -1,12 +1,16 @@
 """One bake, stage by stage: load -> prepare -> solve -> bake -> export (+ report)."""
 from __future__ import annotations
 
+import contextlib
+import shutil
+import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 from .bake.vertex_colors import bake_vertex_colors
-from .bake.atlas import build_atlas
+from .bake.asset import build_asset
+from .bake.atlas import atlas_from_uvs, build_atlas
 from .bake.lightmap import auto_density, bake_lightmap, png_scale_w_m2, receiving_triangles
 from .config import BakeJob, LightmapOptions
 from .errors import ConfigError, WriteError
@@ -25,6 +29,18 @@ class BakeResult:
     solution: object
 
 
+def _lightmap_paths(job: BakeJob, out: Path) -> tuple[Path, bool]:
+    """Where the lightmap EXR goes and whether it is kept (a .glb/.usdz holds it inside)."""
+    if job.atlas.lightmap:
+        p = Path(job.atlas.lightmap)
+        if p.suffix.lower() != ".exr":
+            raise ConfigError(f"--lightmap {p}: the lightmap is written as .exr (a PNG goes beside it)")
+        return p, True
+    if out.suffix.lower() in (".glb", ".usdz") or job.atlas.vertex_colors:
+        return Path(tempfile.mkdtemp(prefix="texvis-lightmap-")) / f"{out.stem}_lightmap.exr", False
+    return out.parent / f"{out.stem}_lightmap.exr", True
+
+
 def run_bake(job: BakeJob, progress: Progress | None = None) -> BakeResult:
     """Run one bake job; raises TexvisError subclasses on bad input or output."""
     progress = progress or Progress(False)
@@ -36,13 +52,16 @@ def run_bake(job: BakeJob, progress: Progress | None = None) -> BakeResult:
     if Path(job.scene).resolve() == out.resolve():
         raise WriteError(out, "refusing to overwrite the input scene")
     writer = writer_for(out)               # fail fast on an unknown output format
+    if job.atlas.vertex_colors and out.suffix.lower() not in (".usd", ".usda", ".usdc", ".usdz"):
+        raise ConfigError(f"{out}: --vertex-colors writes USD only")
+    if job.atlas.unlit and out.suffix.lower() not in (".gltf", ".glb"):
+        raise ConfigError(f"{out}: --unlit applies to glTF outputs only")
     check_writable(out, job.overwrite)
     if job.report:
         check_writable(job.report, job.overwrite)
-    lightmap_path = Path(job.atlas.lightmap) if job.atlas.lightmap else None
-    if lightmap_path is not None:
-        if lightmap_path.suffix.lower() != ".exr":
-            raise ConfigError(f"--lightmap {lightmap_path}: the lightmap is written as .exr (a PNG goes beside it)")
+    want_lightmap = not job.atlas.vertex_colors or bool(job.atlas.lightmap)
+    lightmap_path, keep_lightmap = _lightmap_paths(job, out)
+    if keep_lightmap and want_lightmap:
         check_writable(lightmap_path, job.overwrite)
         check_writable(lightmap_path.with_suffix(".png"), job.overwrite)
     times: dict[str, float] = {}
@@ -56,22 +75,35 @@ def run_bake(job: BakeJob, progress: Progress | None = None) -> BakeResult:
     t = time.perf_counter()
     progress.update("preparing hierarchy", force=True)
     prepared = prepare(scene, threads=job.solver.threads)
+    written: list[Path] = []
     try:
         times["prepare"] = time.perf_counter() - t
         t = time.perf_counter()
         solution = solve(prepared, job.solver, progress=progress.update)
         times["solve"] = time.perf_counter() - t
+        lightmap_info = lm = None
+        if want_lightmap:
+            written += [lightmap_path, lightmap_path.with_suffix(".png")]
+            lightmap_info, lm = bake_lightmap_files(job.atlas, job.solver.threads, solution, lightmap_path,
+                                                    times, progress, job.overwrite)
+            if not keep_lightmap:
+                lightmap_info.update(exr=None, png=None, embedded_in=str(out))
         t = time.perf_counter()
-        progress.update("baking vertex colours", force=True)
-        baked = bake_vertex_colors(solution)
+        if job.atlas.vertex_colors:
+            progress.update("baking vertex colours", force=True)
+            baked = bake_vertex_colors(solution)
+        else:
+            baked = build_asset(solution, lm, lightmap_info["png_scale_w_m2"])
         times["bake"] = time.perf_counter() - t
-        lightmap_info = None
-        if lightmap_path is not None:
-            lightmap_info = bake_lightmap_files(job.atlas, job.solver.threads, solution, lightmap_path,
-                                                times, progress, job.overwrite)
         t = time.perf_counter()
         progress.update(f"writing {out.name}", force=True)
-        writer(out, baked, scene, overwrite=job.overwrite)
+        if job.atlas.vertex_colors:
+            from .io.usd_write import write_vertex_colors
+
+            write_vertex_colors(out, baked, scene, overwrite=job.overwrite)
+        else:
+            writer(out, baked, lightmap_exr=lightmap_path, lightmap_png=lightmap_path.with_suffix(".png"),
+                   unlit=job.atlas.unlit, overwrite=job.overwrite)
         times["export"] = time.perf_counter() - t
         times["total"] = time.perf_counter() - t0
         report = build_report(job=job, scene=scene, prepared=prepared, solution=solution,
@@ -80,30 +112,45 @@ def run_bake(job: BakeJob, progress: Progress | None = None) -> BakeResult:
             report["lightmap"] = lightmap_info
         if job.report:
             write_report(job.report, report, overwrite=job.overwrite)
+    except BaseException:
+        if keep_lightmap:           # a failed bake leaves none of its files behind
+            for f in written:
+                with contextlib.suppress(OSError):
+                    f.unlink()
+        raise
     finally:
+        if not keep_lightmap:
+            shutil.rmtree(lightmap_path.parent, ignore_errors=True)
         prepared.close()
         progress.done()
     return BakeResult(report, solution)
 
 
+def build_lightmap_atlas(opts: LightmapOptions, threads: int, scene, mask, density: float):
+    """The atlas: the input's second UV set when asked (``reuse_uv``), else xatlas charts."""
+    if opts.reuse_uv:
+        return atlas_from_uvs(scene, density, opts.atlas_max_size, opts.padding, mask)
+    return build_atlas(scene, density, opts.atlas_max_size, opts.padding, threads, mask)
+
+
 def bake_lightmap_files(opts: LightmapOptions, threads: int, solution, path: Path, times: dict,
-                        progress: Progress | None = None, overwrite: bool = False) -> dict:
+                        progress: Progress | None = None, overwrite: bool = False):
     """Atlas, texels and the EXR + PNG files; adds their seconds to ``times`` ('atlas',
-    'texels', 'lightmap_files') and returns the report's ``lightmap`` section."""
+    'texels', 'lightmap_files') and returns (the report's ``lightmap`` section, the Lightmap)."""
     progress = progress or Progress(False)
     scene = solution.prepared.scene
     mask = receiving_triangles(scene)
     density = opts.texels_per_m or auto_density(scene, mask)
     t = time.perf_counter()
-    progress.update("lightmap atlas (xatlas)", force=True)
-    atlas = build_atlas(scene, density, opts.atlas_max_size, opts.padding, threads, mask)
+    progress.update("lightmap atlas" + (" (input UVs)" if opts.reuse_uv else " (xatlas)"), force=True)
+    atlas = build_lightmap_atlas(opts, threads, scene, mask, density)
     times["atlas"] = time.perf_counter() - t
     t = time.perf_counter()
     progress.update("lightmap texels", force=True)
     lm = bake_lightmap(solution, atlas, mask)
     times["texels"] = time.perf_counter() - t
     t = time.perf_counter()
-    scale = png_scale_w_m2(solution.params.display_white_w_m2)
+    scale = png_scale_w_m2(solution.params.display_white_w_m2, lm.irradiance_w_m2[lm.covered])
     write_exr(path, lm.irradiance_w_m2, overwrite=overwrite)
     png = path.with_suffix(".png")
     write_png(png, lm.irradiance_w_m2, scale, overwrite=overwrite)
@@ -114,4 +161,5 @@ def bake_lightmap_files(opts: LightmapOptions, threads: int, solution, path: Pat
             "filled_fraction": float(lm.filled.mean()),
             "covered_texels": int(lm.covered.sum()), "charts_cached": atlas.charts_cached,
             "charts_computed": atlas.charts_computed, "png_scale_w_m2": scale,
-            "holds": "irradiance W/m^2 (light the renderer multiplies by albedo; emission not included)"}
+            "layout": "input UV set 1" if opts.reuse_uv else "xatlas",
+            "holds": "irradiance W/m^2 (light the renderer multiplies by albedo; emission not included)"}, lm

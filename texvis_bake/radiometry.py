@@ -71,6 +71,11 @@ def exitance_from_radiance(radiance) -> np.ndarray:
     return math.pi * np.asarray(radiance, dtype=np.float64)
 
 
+def radiance_from_exitance(exitance) -> np.ndarray:
+    """The inverse: L = M / pi (what writers store as emissive colour)."""
+    return np.asarray(exitance, dtype=np.float64) / math.pi
+
+
 def point_light_sphere_exitance(intensity_cd, radius_m: float) -> np.ndarray:
     """Exitance of a small sphere standing in for a point light of intensity ``intensity_cd``.
 

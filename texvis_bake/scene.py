@@ -36,6 +36,35 @@ class DirectionalLights:
 
 
 @dataclass
+class Camera:
+    """A perspective camera from the file.
+
+    ``world_from_camera`` (4,4) float64, column vectors (p_world = M @ [p,1]), translation in
+    meters, the file's axes; the camera looks down its -Z with +Y up (USD and glTF alike).
+    ``yfov_rad`` vertical field of view; ``aspect`` width / height; clipping in meters.
+    """
+
+    name: str
+    world_from_camera: np.ndarray
+    yfov_rad: float
+    aspect: float
+    near_m: float = 0.01
+    far_m: float = 1e4
+
+
+@dataclass
+class Texture:
+    """An albedo texture as its encoded file bytes (kept for the output asset and the preview).
+
+    ``name`` a file name to write it under; ``colorspace`` 'sRGB', 'raw' or 'auto' (8-bit images
+    are sRGB)."""
+
+    name: str
+    data: bytes
+    colorspace: str = "auto"
+
+
+@dataclass
 class Scene:
     """Triangles in world space, meters, with per-triangle object/material ids.
 
@@ -47,6 +76,14 @@ class Scene:
     tri_double_sided (t,)  bool     receives and reflects light on both sides
     material_reflectance (m,3) float64  diffuse reflectance rho in [0,1]
     material_exitance    (m,3) float64  emitted exitance, W/m^2
+    material_albedo_texture  list[Texture | None]  per material: the diffuse colour texture
+    material_albedo_factor   (m,3) float64  linear factor times the texture's colour = albedo
+                             (with no texture: equal to the reflectance)
+    corner_uv0       (t,3,2) float64 or None  texture coordinates per triangle corner, USD ``st``
+                     convention (origin bottom-left); NaN where a mesh has none
+    corner_uv1       (t,3,2) float64 or None  the file's second UV set (USD ``st1``, glTF
+                     TEXCOORD_1), same convention; reused for the lightmap on request
+    cameras          list[Camera]
     """
 
     source: str
@@ -66,6 +103,18 @@ class Scene:
     meters_per_unit: float = 1.0
     notes: list[str] = field(default_factory=list)
     removed_zero_area: int = 0
+    material_albedo_texture: list = field(default_factory=list)
+    material_albedo_factor: np.ndarray | None = None
+    corner_uv0: np.ndarray | None = None
+    corner_uv1: np.ndarray | None = None
+    cameras: list = field(default_factory=list)
+
+    def __post_init__(self):
+        m = len(self.material_names)
+        if len(self.material_albedo_texture) != m:
+            self.material_albedo_texture = [None] * m
+        if self.material_albedo_factor is None or len(self.material_albedo_factor) != m:
+            self.material_albedo_factor = np.asarray(self.material_reflectance, dtype=np.float64).reshape(-1, 3).copy()
 
     @property
     def n_triangles(self) -> int:
@@ -122,6 +171,11 @@ class SceneBuilder:
         self._material_rho: list[np.ndarray] = []
         self._material_exitance: list[np.ndarray] = []
         self._material_index: dict[str, int] = {}
+        self._albedo_texture: list = []
+        self._albedo_factor: list[np.ndarray] = []
+        self._uv0: list[np.ndarray | None] = []
+        self._uv1: list[np.ndarray | None] = []
+        self.cameras: list[Camera] = []
         self.directional = DirectionalLights()
         self.notes: list[str] = []
         self.up_axis = "Y"
@@ -131,8 +185,10 @@ class SceneBuilder:
         """Record something the bake does not honour exactly (goes into the report)."""
         self.notes.append(f"{element}: {message}")
 
-    def material(self, name: str, reflectance, exitance=(0.0, 0.0, 0.0)) -> int:
-        """Index of material ``name`` (created on first use)."""
+    def material(self, name: str, reflectance, exitance=(0.0, 0.0, 0.0), *,
+                 albedo_texture: Texture | None = None, albedo_factor=None) -> int:
+        """Index of material ``name`` (created on first use). ``albedo_texture`` and
+        ``albedo_factor`` (3,) describe a textured diffuse colour whose mean is ``reflectance``."""
         if name in self._material_index:
             return self._material_index[name]
         rho = np.asarray(reflectance, dtype=np.float64).reshape(3)
@@ -145,6 +201,9 @@ class SceneBuilder:
         self.material_names.append(name)
         self._material_rho.append(np.clip(rho, 0.0, 1.0))
         self._material_exitance.append(m)
+        self._albedo_texture.append(albedo_texture)
+        f = rho if albedo_factor is None or albedo_texture is None else np.asarray(albedo_factor, dtype=np.float64).reshape(3)
+        self._albedo_factor.append(np.clip(f, 0.0, None))
         return self._material_index[name]
 
     def all_positions(self) -> np.ndarray:
@@ -159,8 +218,10 @@ class SceneBuilder:
 
     def add_mesh(self, name: str, positions: np.ndarray, triangles: np.ndarray,
                  materials: np.ndarray | int, *, source_faces: np.ndarray | None = None,
-                 double_sided: bool | np.ndarray = False, is_light: bool = False) -> int:
-        """Add one object: positions (n,3) in meters, world space; triangles (t,3) indices."""
+                 double_sided: bool | np.ndarray = False, is_light: bool = False,
+                 uv0: np.ndarray | None = None, uv1: np.ndarray | None = None) -> int:
+        """Add one object: positions (n,3) in meters, world space; triangles (t,3) indices;
+        ``uv0``/``uv1`` (t,3,2) per-corner texture coordinates (``st`` convention) or None."""
         positions = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
         triangles = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
         if not np.all(np.isfinite(positions)):
@@ -180,7 +241,19 @@ class SceneBuilder:
         self._tri_face.append(np.arange(t, dtype=np.int64) if source_faces is None
                               else np.asarray(source_faces, dtype=np.int64))
         self._tri_double.append(np.broadcast_to(np.asarray(double_sided, dtype=bool), (t,)).copy())
+        for store, uv in ((self._uv0, uv0), (self._uv1, uv1)):
+            if uv is not None:
+                uv = np.asarray(uv, dtype=np.float64).reshape(t, 3, 2)
+                if not np.all(np.isfinite(uv)):
+                    raise ReadError(self.source, "non-finite texture coordinates", name)
+            store.append(uv)
         return obj
+
+    def add_camera(self, camera: Camera) -> None:
+        if np.all(np.isfinite(camera.world_from_camera)) and 0 < camera.yfov_rad < np.pi and camera.aspect > 0:
+            self.cameras.append(camera)
+        else:
+            self.note(camera.name, "camera with an invalid transform or field of view ignored")
 
     def add_directional(self, name: str, direction, irradiance_w_m2, half_angle_rad: float) -> None:
         d = np.asarray(direction, dtype=np.float64).reshape(3)
@@ -204,6 +277,7 @@ class SceneBuilder:
         tri_material = cat(self._tri_material, (0,), np.int32)
         tri_face = cat(self._tri_face, (0,), np.int64)
         tri_double = cat(self._tri_double, (0,), bool)
+        uv0, uv1 = self._corner_uvs(self._uv0), self._corner_uvs(self._uv1)
         removed = 0
         if len(triangles):
             v = positions[triangles]
@@ -219,6 +293,8 @@ class SceneBuilder:
             if removed:
                 triangles, tri_object, tri_material = triangles[keep], tri_object[keep], tri_material[keep]
                 tri_face, tri_double = tri_face[keep], tri_double[keep]
+                uv0 = None if uv0 is None else uv0[keep]
+                uv1 = None if uv1 is None else uv1[keep]
         return Scene(
             source=self.source, positions=positions, triangles=triangles, tri_object=tri_object,
             tri_material=tri_material, tri_source_face=tri_face, tri_double_sided=tri_double,
@@ -228,4 +304,14 @@ class SceneBuilder:
             material_reflectance=(np.asarray(self._material_rho).reshape(-1, 3)),
             material_exitance=(np.asarray(self._material_exitance).reshape(-1, 3)),
             directional=self.directional, up_axis=self.up_axis,
-            meters_per_unit=self.meters_per_unit, notes=list(self.notes), removed_zero_area=removed)
+            meters_per_unit=self.meters_per_unit, notes=list(self.notes), removed_zero_area=removed,
+            material_albedo_texture=list(self._albedo_texture),
+            material_albedo_factor=np.asarray(self._albedo_factor).reshape(-1, 3),
+            corner_uv0=uv0, corner_uv1=uv1, cameras=list(self.cameras))
+
+    def _corner_uvs(self, parts: list) -> np.ndarray | None:
+        """(t,3,2) of all meshes (NaN for meshes without), or None when no mesh has any."""
+        if all(p is None for p in parts):
+            return None
+        return np.concatenate([p if p is not None else np.full((len(tr), 3, 2), np.nan)
+                               for p, tr in zip(parts, self._triangles)]) if parts else None

@@ -181,3 +181,26 @@ def build_atlas(scene, texels_per_m: float, max_size: int = 4096, padding: int =
         vmap, idx, puv = atlas[m]
         uv[ids] = puv.astype(np.float64)[idx]
     return Atlas(uv, w, h, density, padding, hits, misses)
+
+
+def atlas_from_uvs(scene, texels_per_m: float, max_size: int = 4096, padding: int = 2,
+                   tri_mask: np.ndarray | None = None) -> Atlas:
+    """An atlas from the input's own second UV set (``scene.corner_uv1``, st convention): its
+    side gives ``texels_per_m`` on average over the masked triangles (at most ``max_size``).
+    The layout is the user's: it must lie in [0,1]^2 and charts must not overlap."""
+    mask = np.ones(scene.n_triangles, bool) if tri_mask is None else tri_mask
+    uv1 = scene.corner_uv1
+    if uv1 is None or np.isnan(uv1[mask]).any():
+        objs = sorted({scene.object_names[o] for o in np.unique(scene.tri_object[mask])} if uv1 is None else
+                      {scene.object_names[o] for o in np.unique(scene.tri_object[mask & np.isnan(uv1).any(axis=(1, 2))])})
+        raise BakeError(f"--reuse-uv: no second UV set (st1 / TEXCOORD_1) on {', '.join(objs[:3])}"
+                        + (f" and {len(objs) - 3} more" if len(objs) > 3 else ""))
+    m = uv1[mask]
+    if m.min() < -1e-6 or m.max() > 1 + 1e-6:
+        raise BakeError(f"--reuse-uv: the second UV set leaves [0,1] (range {m.min():.3g}..{m.max():.3g})")
+    uv_area = _uv_area(m)
+    world = float(scene.triangle_areas()[mask].sum())
+    side = math.sqrt(world / max(uv_area, 1e-12)) * texels_per_m
+    side = int(min(max(4 * math.ceil(side / 4), 16), max_size))
+    uv = np.nan_to_num(uv1) * np.array([1.0, -1.0]) + np.array([0.0, 1.0])     # st -> image v down
+    return Atlas(np.clip(uv, 0.0, 1.0), side, side, side * math.sqrt(uv_area / max(world, 1e-12)), padding)

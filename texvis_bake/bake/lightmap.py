@@ -14,6 +14,7 @@ the incident irradiance). Emission is not in the lightmap; renderers add it from
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -162,7 +163,14 @@ def auto_density(scene, mask: np.ndarray, side: int = 1024) -> float:
     return float(np.sqrt(0.5 * side * side / max(area, 1e-12)))
 
 
-def png_scale_w_m2(display_white_w_m2: float) -> float:
-    """Irradiance shown as 1.0 in the 8-bit PNG: twice display white, so that a surface of
-    albedo 0.5 at display white is at 1.0 (brighter light clips in the PNG, not in the EXR)."""
-    return 2.0 * display_white_w_m2
+def png_scale_w_m2(display_white_w_m2: float, irradiance_w_m2: np.ndarray | None = None) -> float:
+    """Irradiance shown as 1.0 in the 8-bit PNG: display white x 2^k, the smallest k >= 1 for
+    which the 99.9th percentile of the lightmap does not clip (k = 1: a surface of albedo 0.5
+    at display white is at 1.0). Renderers multiply the PNG by it (glTF: MOZ_lightmap
+    ``intensity`` = scale / display white)."""
+    ratio = 2.0
+    if irradiance_w_m2 is not None and irradiance_w_m2.size:
+        p999 = float(np.percentile(irradiance_w_m2.max(axis=-1), 99.9)) / display_white_w_m2
+        if np.isfinite(p999) and p999 > 2.0:
+            ratio = 2.0 ** min(math.ceil(math.log2(p999)), 16)
+    return ratio * display_white_w_m2

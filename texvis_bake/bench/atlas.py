@@ -29,7 +29,7 @@ def run(triangle_counts: list[int]) -> list[dict]:
                 sol = solve(prepared, SolverConfig())
                 for label in ("cold", "cached"):
                     times: dict[str, float] = {}
-                    info = bake_lightmap_files(LightmapOptions(), 0, sol, Path(tmp) / f"lm_{n}_{label}.exr", times)
+                    info, _ = bake_lightmap_files(LightmapOptions(), 0, sol, Path(tmp) / f"lm_{n}_{label}.exr", times)
                     rows.append({"triangles": scene.n_triangles, "run": label, "atlas_s": times["atlas"],
                                  "texels_s": times["texels"], "files_s": times["lightmap_files"],
                                  "total_s": sum(times.values()), "size": f"{info['width']}x{info['height']}",

@@ -33,7 +33,7 @@ def register(suffixes: tuple[str, ...], name: str, reader=None, writer=None) -> 
 
 
 def _load_builtin() -> None:
-    from . import gltf, obj, usd  # noqa: F401  (registration side effects)
+    from . import gltf, gltf_write, obj, usd, usd_write  # noqa: F401  (registration side effects)
 
 
 def _format(path: Path, role: str, error: type) -> Format:

@@ -161,6 +161,15 @@ class _GltfReader:
             f.write_bytes(data)
         return f
 
+    def _texture(self, info, what: str):
+        """The image of texture info ``info`` as a :class:`Texture` (its encoded bytes)."""
+        from ..scene import Texture
+
+        f = self._image_file(info.index, what)
+        if not f.is_file():
+            raise ReadError(self.path, f"{what}: image file not found: {f}")
+        return Texture(f.name, f.read_bytes(), "sRGB")
+
     def _texture_mean(self, info, what: str, colorspace: str) -> np.ndarray:
         return texture_mean_rgb(self._image_file(info.index, what), scene_file=self.path,
                                 element=what, colorspace=colorspace)
@@ -178,10 +187,13 @@ class _GltfReader:
         pbr = m.pbrMetallicRoughness
         base = np.ones(3)
         metallic = 1.0
+        texture, factor = None, None
         if pbr is not None:
             if pbr.baseColorFactor is not None:
                 base = np.asarray(pbr.baseColorFactor[:3], dtype=np.float64)
             if pbr.baseColorTexture is not None:
+                if (pbr.baseColorTexture.texCoord or 0) == 0:
+                    texture, factor = self._texture(pbr.baseColorTexture, name), base.copy()
                 base = base * self._texture_mean(pbr.baseColorTexture, name, "sRGB")
             metallic = 1.0 if pbr.metallicFactor is None else float(pbr.metallicFactor)
             if pbr.metallicRoughnessTexture is not None and metallic > 0:
@@ -195,9 +207,18 @@ class _GltfReader:
         ext = (m.extensions or {}).get("KHR_materials_emissive_strength")
         if ext:
             emissive = emissive * float(ext.get("emissiveStrength", 1.0))
+        exitance = radiometry.exitance_from_radiance(emissive)
+        kept = (m.extras or {}).get("texvis:exitance_W_m2") if isinstance(m.extras, dict) else None
+        if kept is not None:      # a texvis-bake output: its emission is display-referred, M kept here
+            try:
+                exitance = np.asarray(kept, dtype=np.float64).reshape(3)
+            except (TypeError, ValueError):
+                raise ReadError(self.path, "extras texvis:exitance_W_m2 is not 3 numbers", name) from None
         if m.alphaMode == "BLEND" or (pbr and pbr.baseColorFactor and pbr.baseColorFactor[3] < 1):
             self.builder.note(name, "transparency is not simulated (treated as opaque)")
-        mid = self.builder.material(name, rho, radiometry.exitance_from_radiance(emissive))
+        keep = 1.0 - min(max(metallic, 0.0), 1.0)
+        mid = self.builder.material(name, rho, exitance,
+                                    albedo_texture=texture, albedo_factor=None if factor is None else factor * keep)
         self._materials[index] = mid
         return mid
 
@@ -229,6 +250,8 @@ class _GltfReader:
                     raise ReadError(self.path, "non-finite node transform", self._node_name(ni))
                 if node.mesh is not None:
                     self._mesh(node.mesh, world, self._node_name(ni))
+                if node.camera is not None:
+                    self._camera(int(node.camera), world, self._node_name(ni))
                 light = (node.extensions or {}).get("KHR_lights_punctual")
                 if light is not None:
                     self._light(int(light.get("light", -1)), world, self._node_name(ni))
@@ -244,6 +267,21 @@ class _GltfReader:
         if scene.n_triangles == 0:
             raise ReadError(self.path, "the file holds no triangles to bake")
         return scene
+
+    def _camera(self, ci: int, world: np.ndarray, name: str) -> None:
+        from ..scene import Camera
+
+        if ci < 0 or ci >= len(self.gltf.cameras):
+            raise ReadError(self.path, f"camera {ci} does not exist", name)
+        cam = self.gltf.cameras[ci]
+        if cam.type != "perspective" or cam.perspective is None:
+            self.builder.note(name, "orthographic camera ignored")
+            return
+        p = cam.perspective
+        m = world.copy()
+        m[:3, 3] *= self.mpu
+        self.builder.add_camera(Camera(cam.name or name, m, float(p.yfov), float(p.aspectRatio or 1.0),
+                                       float(p.znear or 0.01) * self.mpu, float(p.zfar or 1e4) * self.mpu))
 
     def _node_name(self, ni: int) -> str:
         n = self.gltf.nodes[ni].name
@@ -283,13 +321,24 @@ class _GltfReader:
                     else np.zeros((0, 3), np.int64)
             if flip:
                 tris = tris[:, ::-1]
+            uvs = []
+            for attr in ("TEXCOORD_0", "TEXCOORD_1"):
+                ti = getattr(prim.attributes, attr, None)
+                uv = None
+                if ti is not None:
+                    uv = self.accessor(ti)[:, :2].astype(np.float64)
+                    if len(uv) != len(pos):
+                        raise ReadError(self.path, f"{attr} has {len(uv)} values for {len(pos)} vertices", pname)
+                    uv = uv[tris] * np.array([1.0, -1.0]) + np.array([0.0, 1.0])    # glTF v down -> st
+                uvs.append(uv)
             wpos = (pos @ world[:3, :3].T + world[:3, 3]) * self.mpu
             mid = self._material(prim.material)
             ds = bool(self.gltf.materials[prim.material].doubleSided) if prim.material is not None else False
             if self.options.double_sided != "auto":
                 ds = self.options.double_sided == "always"
             is_light = bool(np.any(self.builder.material_exitance_of([mid]) > 0))
-            self.builder.add_mesh(pname, wpos, tris, mid, double_sided=ds, is_light=is_light)
+            self.builder.add_mesh(pname, wpos, tris, mid, double_sided=ds, is_light=is_light,
+                                  uv0=uvs[0], uv1=uvs[1])
 
     def _light(self, li: int, world: np.ndarray, name: str) -> None:
         ext = (self.gltf.extensions or {}).get("KHR_lights_punctual") or {}
@@ -337,3 +386,16 @@ def read_gltf(path: Path, options: LoadOptions) -> Scene:
 
 os.environ.setdefault("PYGLTFLIB_QUIET", "1")
 register((".gltf", ".glb"), "glTF", reader=read_gltf)
+
+
+def texture_bytes(path: str | Path, texture_index: int) -> tuple[bytes, str]:
+    """The encoded image of texture ``texture_index`` of a glTF file, and a file name for it."""
+    reader = _GltfReader(Path(path), LoadOptions())
+    try:
+        f = reader._image_file(int(texture_index), f"texture {texture_index}")
+        if not f.is_file():
+            raise ReadError(path, f"texture {texture_index}: image file not found: {f}")
+        return f.read_bytes(), f.name
+    finally:
+        if reader._tmpdir is not None:
+            reader._tmpdir.cleanup()

@@ -40,12 +40,15 @@ def write_exr(path: str | Path, linear: np.ndarray, *, overwrite: bool = False, 
            {"compression": "zip", **(attrs or {})}, overwrite)
 
 
-def write_png(path: str | Path, linear: np.ndarray, scale: float, *, overwrite: bool = False) -> None:
-    """``linear`` (h,w,3): 8-bit sRGB of ``linear / scale`` (see the module docstring)."""
+def write_png(path: str | Path, linear: np.ndarray, scale: float, *, overwrite: bool = False,
+              attrs: dict | None = None) -> None:
+    """``linear`` (h,w,3): 8-bit sRGB of ``linear / scale`` (see the module docstring); the
+    metadata is ``attrs`` or, by default, ``texvis:scale_w_m2``."""
     import OpenImageIO as oiio
 
     enc = np.round(255.0 * linear_to_srgb(np.asarray(linear) / scale)).astype(np.uint8)
-    _write(Path(path), enc, oiio.UINT8, {"texvis:scale_w_m2": str(float(scale))}, overwrite)
+    _write(Path(path), enc, oiio.UINT8, {"texvis:scale_w_m2": str(float(scale))} if attrs is None else attrs,
+           overwrite)
 
 
 def read_image(path: str | Path) -> np.ndarray:
@@ -57,3 +60,13 @@ def read_image(path: str | Path) -> np.ndarray:
     if px is None or buf.has_error:
         raise ReadError(path, f"cannot read image: {buf.geterror()}")
     return np.asarray(px, dtype=np.float32)
+
+
+def png_bytes(linear: np.ndarray, scale: float) -> bytes:
+    """The bytes of :func:`write_png`'s file (for embedding in GLB files)."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory(prefix="texvis-png-") as d:
+        f = Path(d) / "image.png"
+        write_png(f, linear, scale)
+        return f.read_bytes()

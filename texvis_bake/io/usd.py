@@ -75,6 +75,7 @@ class _UsdReader:
         self.builder.up_axis = str(self.UsdGeom.GetStageUpAxis(self.stage))
         self._materials: dict[str, tuple[np.ndarray, np.ndarray]] = {}
         self._subdiv_meshes = 0
+        self._tmpdir = None
 
     # ---------------------------------------------------------------- traversal
     def read(self) -> Scene:
@@ -98,6 +99,8 @@ class _UsdReader:
                 continue
             if prim.IsA(UsdGeom.Gprim):
                 self._gprim(prim, self._world(prim))
+            elif prim.IsA(UsdGeom.Camera):
+                self._camera(prim)
         if self._subdiv_meshes:
             self.builder.note("<stage>", f"{self._subdiv_meshes} subdivision-surface mesh(es) baked "
                               "as their control cage")
@@ -109,6 +112,38 @@ class _UsdReader:
     def _world(self, prim) -> np.ndarray:
         return _matrix(self.xcache.GetLocalToWorldTransform(prim))
 
+    def _local_file(self, asset) -> Path:
+        """A file path for an asset: the resolved file, or (inside a .usdz) a temporary copy."""
+        resolved = asset.resolvedPath
+        if not resolved:
+            return self.path.parent / asset.path
+        if Path(resolved).is_file():
+            return Path(resolved)
+        from pxr import Ar
+
+        data = Ar.GetResolver().OpenAsset(Ar.ResolvedPath(resolved))
+        if data is None:
+            return Path(resolved)
+        if self._tmpdir is None:
+            import tempfile
+
+            self._tmpdir = tempfile.TemporaryDirectory(prefix="texvis-usd-")
+        f = Path(self._tmpdir.name) / f"{len(list(Path(self._tmpdir.name).iterdir()))}_{Path(asset.path).name}"
+        f.write_bytes(bytes(memoryview(data.GetBuffer())[:data.GetSize()]))
+        return f
+
+    def _camera(self, prim) -> None:
+        from ..scene import Camera
+
+        cam = self.UsdGeom.Camera(prim).GetCamera(self.time)
+        m = self._world(prim).T.copy()           # to column vectors
+        m[:3, 3] *= self.mpu
+        near, far = cam.clippingRange.min, cam.clippingRange.max
+        aspect = float(cam.aspectRatio) if cam.verticalAperture > 0 else 1.0
+        self.builder.add_camera(Camera(str(prim.GetPath()), m,
+                                       math.radians(cam.GetFieldOfView(self.Gf.Camera.FOVVertical)),
+                                       aspect, float(near) * self.mpu, float(far) * self.mpu))
+
     # ---------------------------------------------------------------- geometry
     def _gprim(self, prim, world: np.ndarray, name: str | None = None) -> None:
         UsdGeom = self.UsdGeom
@@ -119,10 +154,12 @@ class _UsdReader:
             got = self._implicit(prim, name)
         if got is None:
             return
-        points, tris, faces, n_faces, face_material_prims, double_sided = got
+        points, tris, faces, n_faces, face_material_prims, double_sided, uv0, uv1 = got
         points = _transform(points, world) * self.mpu
         if np.linalg.det(world[:3, :3]) < 0:  # a mirroring transform flips the front side
             tris = tris[:, ::-1]
+            uv0 = None if uv0 is None else uv0[:, ::-1]
+            uv1 = None if uv1 is None else uv1[:, ::-1]
         mat_ids = self._face_materials(prim, name, face_material_prims, n_faces)
         mesh_light = self._mesh_light_exitance(prim, name, points, tris)
         if mesh_light is not None:
@@ -136,7 +173,7 @@ class _UsdReader:
         if self.options.double_sided != "auto":
             double_sided = self.options.double_sided == "always"
         self.builder.add_mesh(name, points, tris, mat_ids[faces], source_faces=faces,
-                              double_sided=double_sided, is_light=mesh_light is not None)
+                              double_sided=double_sided, is_light=mesh_light is not None, uv0=uv0, uv1=uv1)
 
     def _mesh_topology(self, prim, name):
         UsdGeom = self.UsdGeom
@@ -163,11 +200,42 @@ class _UsdReader:
         holes = _get(mesh.GetHoleIndicesAttr(), self.time)
         if holes is not None and len(holes):
             face_ok[np.asarray(holes, dtype=np.int64)] = False
-        tris, faces = fan_triangulate(counts, idx, face_ok)
+        slots, faces = fan_triangulate(counts, np.arange(len(idx)), face_ok)   # face-vertex slots
+        tris = idx[slots]
+        uv0 = self._corner_uv(prim, "st", slots, tris, faces, len(points), name)
+        uv1 = self._corner_uv(prim, "st1", slots, tris, faces, len(points), name)
         if _get(mesh.GetOrientationAttr(), self.time, "rightHanded") == "leftHanded":
             tris = tris[:, ::-1]
+            uv0 = None if uv0 is None else uv0[:, ::-1]
+            uv1 = None if uv1 is None else uv1[:, ::-1]
         double = bool(_get(mesh.GetDoubleSidedAttr(), self.time, False))
-        return points, tris, faces, len(counts), self._subset_materials(prim, len(counts)), double
+        return points, tris, faces, len(counts), self._subset_materials(prim, len(counts)), double, uv0, uv1
+
+    def _corner_uv(self, prim, primvar: str, slots, tris, faces, n_points: int, name: str):
+        """(t,3,2) texture coordinates of primvar ``primvar`` per triangle corner, or None."""
+        pv = self.UsdGeom.PrimvarsAPI(prim).GetPrimvar(primvar)
+        if not pv or not pv.HasValue():
+            return None
+        v = pv.ComputeFlattened(self.time)
+        if v is None:
+            return None
+        arr = np.asarray(v, dtype=np.float64)
+        if arr.ndim != 2 or arr.shape[1] != 2:
+            self.builder.note(name, f"primvars:{primvar} is not a float2 array; ignored")
+            return None
+        interp = pv.GetInterpolation()
+        need = {"faceVarying": int(slots.max(initial=-1)) + 1, "vertex": n_points, "varying": n_points,
+                "uniform": int(faces.max(initial=-1)) + 1, "constant": 1}.get(interp, 0)
+        if len(arr) < need:
+            raise ReadError(self.path, f"primvars:{primvar} has {len(arr)} values; {interp} "
+                            f"interpolation needs {need}", name)
+        if interp == "faceVarying":
+            return arr[slots]
+        if interp in ("vertex", "varying"):
+            return arr[tris]
+        if interp == "uniform":
+            return np.repeat(arr[faces][:, None, :], 3, axis=1)
+        return np.broadcast_to(arr[0], (len(tris), 3, 2)).copy()
 
     def _implicit(self, prim, name):
         import trimesh
@@ -214,7 +282,7 @@ class _UsdReader:
         tris = np.asarray(m.faces, dtype=np.int64)
         double = bool(_get(UsdGeom.Gprim(prim).GetDoubleSidedAttr(), t, False))
         faces = np.arange(len(tris))
-        return pts, tris, faces, len(tris), self._subset_materials(prim, len(tris)), double
+        return pts, tris, faces, len(tris), self._subset_materials(prim, len(tris)), double, None, None
 
     def _point_instancer(self, prim) -> None:
         UsdGeom, Usd = self.UsdGeom, self.Usd
@@ -280,8 +348,9 @@ class _UsdReader:
         key = str(mprim.GetPath())
         if key not in self._materials:
             self._materials[key] = self._preview_surface(mprim, gprim)
-        rho, radiance = self._materials[key]
-        return self.builder.material(key, rho, radiometry.exitance_from_radiance(radiance))
+        rho, radiance, texture, factor = self._materials[key]
+        return self.builder.material(key, rho, radiometry.exitance_from_radiance(radiance),
+                                     albedo_texture=texture, albedo_factor=factor)
 
     def _display_color(self, gprim):
         pv = self.UsdGeom.PrimvarsAPI(gprim).GetPrimvar("displayColor")
@@ -304,7 +373,7 @@ class _UsdReader:
             rho = self._display_color(gprim)
             self.builder.note(name, "no UsdPreviewSurface; diffuse reflectance taken from "
                               + ("displayColor" if rho is not None else "the default"))
-            return (rho if rho is not None else np.full(3, self.options.default_reflectance)), np.zeros(3)
+            return (rho if rho is not None else np.full(3, self.options.default_reflectance)), np.zeros(3), None, None
         diffuse = self._input_rgb(shader, "diffuseColor", PREVIEW_DIFFUSE_DEFAULT, name)
         emissive = self._input_rgb(shader, "emissiveColor", (0.0, 0.0, 0.0), name)
         use_specular = bool(self._input_scalar(shader, "useSpecularWorkflow", 0, name))
@@ -316,7 +385,36 @@ class _UsdReader:
             self.builder.note(name, f"opacity {opacity:g} is not simulated (treated as opaque)")
         if np.any(diffuse > 1):
             self.builder.note(name, "diffuseColor above 1 clamped (energy conservation)")
-        return np.clip(diffuse * (1 - min(max(metallic, 0), 1)), 0, 1), np.maximum(emissive, 0)
+        keep = 1 - min(max(metallic, 0), 1)
+        texture, factor = self._albedo_texture(shader, name)
+        return (np.clip(diffuse * keep, 0, 1), np.maximum(emissive, 0), texture,
+                None if factor is None else factor * keep)
+
+    def _albedo_texture(self, shader, element: str):
+        """(Texture, factor (3,)) of a diffuseColor fed by a UsdUVTexture's rgb, else (None, None)."""
+        from ..scene import Texture
+
+        inp = shader.GetInput("diffuseColor")
+        if not inp or not inp.HasConnectedSource():
+            return None, None
+        src, out_name, _ = inp.GetConnectedSource()
+        tex = self.UsdShade.Shader(src.GetPrim())
+        if not tex or tex.GetIdAttr().Get() != "UsdUVTexture" or str(out_name) != "rgb":
+            return None, None
+        asset = tex.GetInput("file").Get(self.time) if tex.GetInput("file") else None
+        if asset is None or not asset.path:
+            return None, None
+        resolved = self._local_file(asset)
+        try:
+            data = resolved.read_bytes()
+        except OSError:
+            raise ReadError(self.path, f"texture not found: {resolved}", element) from None
+        scale = tex.GetInput("scale")
+        factor = (np.asarray(scale.Get(), dtype=np.float64)[:3] if scale and scale.Get() is not None
+                  else np.ones(3))
+        cs = tex.GetInput("sourceColorSpace")
+        cs = str(cs.Get()) if cs and cs.Get() else "auto"
+        return Texture(resolved.name, data, cs if cs in ("sRGB", "raw") else "auto"), factor
 
     def _texture_mean(self, tex_shader, output_name: str, element: str) -> np.ndarray | None:
         UsdShade = self.UsdShade
@@ -326,7 +424,7 @@ class _UsdReader:
         asset = finput.Get(self.time) if finput else None
         if asset is None or not asset.path:
             return None
-        resolved = asset.resolvedPath or str((self.path.parent / asset.path))
+        resolved = self._local_file(asset)
         cs = tex_shader.GetInput("sourceColorSpace")
         cs = str(cs.Get()) if cs and cs.Get() else "auto"
         mean = texture_mean_rgb(resolved, scene_file=self.path, element=element,
@@ -452,7 +550,7 @@ class _UsdReader:
         if prim.IsA(UsdLux.RectLight):
             tex = _get(UsdLux.RectLight(prim).GetTextureFileAttr(), t, None)
             if tex is not None and tex.path:
-                mean = texture_mean_rgb(tex.resolvedPath or str(self.path.parent / tex.path),
+                mean = texture_mean_rgb(self._local_file(tex),
                                         scene_file=self.path, element=name)
                 radiance = radiance * mean
                 self.builder.note(name, "RectLight texture: its mean colour is emitted uniformly")
@@ -499,82 +597,12 @@ class _UsdReader:
 
 
 def read_usd(path: Path, options: LoadOptions) -> Scene:
-    return _UsdReader(Path(path), options).read()
+    reader = _UsdReader(Path(path), options)
+    try:
+        return reader.read()
+    finally:
+        if reader._tmpdir is not None:
+            reader._tmpdir.cleanup()
 
 
 register((".usd", ".usda", ".usdc", ".usdz"), "USD", reader=read_usd)
-
-
-# ---------------------------------------------------------------------------------------- write
-def _prim_path(name: str, used: set[str]) -> str:
-    from pxr import Tf
-
-    parts = [Tf.MakeValidIdentifier(p) for p in name.replace("\\", "/").split("/") if p]
-    path = "/texvis_baked/" + "/".join(parts or ["mesh"])
-    base, i = path, 1
-    while path in used or any(u.startswith(path + "/") for u in used):
-        path = f"{base}_{i}"
-        i += 1
-    used.add(path)
-    return path
-
-
-def write_vertex_colors(path: Path, bake, scene: Scene, *, overwrite: bool = False) -> None:
-    """A new USD file with every object's baked mesh and per-vertex radiosity.
-
-    ``primvars:displayColor`` holds radiosity / display white (so 1.0 is display white, what a
-    viewer shows without lighting); ``primvars:texvis:radiosity`` holds the radiosity in W/m^2.
-    Points are in the input's units and axes, so the file overlays the input scene.
-    """
-    from pxr import Gf, Sdf, Usd, UsdGeom, UsdUtils, Vt
-
-    from ..errors import WriteError
-    from ..outputs import atomic_path
-
-    path = Path(path)
-    suffix = path.suffix.lower()
-    with atomic_path(path, overwrite) as tmp:
-        layer_path = tmp if suffix != ".usdz" else tmp.with_suffix(".usdc")
-        try:
-            stage = Usd.Stage.CreateNew(str(layer_path))
-            UsdGeom.SetStageMetersPerUnit(stage, scene.meters_per_unit)
-            UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z if scene.up_axis == "Z" else UsdGeom.Tokens.y)
-            root = UsdGeom.Xform.Define(stage, "/texvis_baked")
-            stage.SetDefaultPrim(root.GetPrim())
-            white = float(bake.display_white_w_m2)
-            layer = stage.GetRootLayer()
-            layer.customLayerData = {"texvis:source": str(scene.source),
-                                     "texvis:displayWhite_W_m2": white,
-                                     "texvis:displayColor": "radiosity / displayWhite (linear)"}
-            used: set[str] = set()
-            for m in bake.meshes:
-                mesh = UsdGeom.Mesh.Define(stage, _prim_path(m.name, used))
-                pts = m.points / scene.meters_per_unit
-                mesh.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(pts.astype(np.float32)))
-                mesh.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(m.face_vertex_counts.astype(np.int32)))
-                mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(m.face_vertex_indices.astype(np.int32)))
-                mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
-                mesh.CreateDoubleSidedAttr(bool(m.double_sided))
-                lo, hi = pts.min(axis=0), pts.max(axis=0)
-                mesh.CreateExtentAttr(Vt.Vec3fArray([Gf.Vec3f(*map(float, lo)), Gf.Vec3f(*map(float, hi))]))
-                pv = UsdGeom.PrimvarsAPI(mesh)
-                dc = pv.CreatePrimvar("displayColor", Sdf.ValueTypeNames.Color3fArray, UsdGeom.Tokens.vertex)
-                dc.Set(Vt.Vec3fArray.FromNumpy((m.radiosity / white).astype(np.float32)))
-                rad = pv.CreatePrimvar("texvis:radiosity", Sdf.ValueTypeNames.Color3fArray, UsdGeom.Tokens.vertex)
-                rad.Set(Vt.Vec3fArray.FromNumpy(m.radiosity.astype(np.float32)))
-                mesh.GetPrim().SetCustomDataByKey("texvis:source", m.name)
-            stage.GetRootLayer().Save()
-            del stage
-            if suffix == ".usdz":
-                if not UsdUtils.CreateNewUsdzPackage(Sdf.AssetPath(str(layer_path)), str(tmp)):
-                    raise WriteError(path, "could not package USDZ")
-        except WriteError:
-            raise
-        except Exception as exc:  # pxr raises Tf.ErrorException and friends
-            raise WriteError(path, f"USD write failed: {str(exc).splitlines()[0][:200]}") from None
-        finally:
-            if suffix == ".usdz" and layer_path.exists():
-                layer_path.unlink()
-
-
-register((".usd", ".usda", ".usdc", ".usdz"), "USD", writer=write_vertex_colors)

@@ -1,0 +1,126 @@
+"""Bake stage (lightmap form): the plain data every lightmapped writer exports.
+
+The output geometry is the input's triangles (not the solver's elements: the lightmap carries the
+detail), one mesh per scene object, with vertices split where either UV set has a seam so each
+vertex has one position, one normal, one ``uv0`` (the input's texture coordinates) and one
+``uv1`` (the lightmap). Materials keep the input's diffuse colour (constant or texture x factor)
+and emission; the lightmap images are the irradiance the renderer multiplies by the albedo and,
+for viewers without lightmap support, the radiosity itself (light baked into the colour).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .lightmap import Lightmap, dilate
+
+
+@dataclass
+class AssetMesh:
+    """One object. ``positions`` (k,3) float64 m, world, the file's axes; ``normals`` (k,3)
+    unit; ``uv0`` (k,2) input texture coordinates (``st``: origin bottom-left) or None;
+    ``uv1`` (k,2) lightmap coordinates in [0,1] (``st`` convention too); ``triangles`` (f,3)
+    int64 counter-clockwise from the front; ``tri_material`` (f,) int32 into the asset's
+    materials; ``double_sided``."""
+
+    name: str
+    positions: np.ndarray
+    normals: np.ndarray
+    uv0: np.ndarray | None
+    uv1: np.ndarray
+    triangles: np.ndarray
+    tri_material: np.ndarray
+    double_sided: bool
+
+
+@dataclass
+class LightmappedAsset:
+    """Everything a writer needs. Per material ``m``: ``albedo[m]`` (3,) mean diffuse
+    reflectance, ``albedo_factor[m]`` x ``albedo_texture[m]`` the textured colour (texture
+    None: the factor is the albedo), ``exitance_w_m2[m]`` emission. ``irradiance_w_m2`` (h,w,3)
+    float32 the lightmap (row 0 at the top); ``radiosity_w_m2`` (h,w,3) float32 the radiosity
+    with the mean albedo (for unlit viewers). ``display_white_w_m2`` maps W/m^2 to display
+    values (1.0 = white); ``png_scale_w_m2`` is the irradiance stored as 1.0 in 8-bit images."""
+
+    source: str
+    meshes: list[AssetMesh]
+    material_names: list[str]
+    albedo: np.ndarray
+    albedo_factor: np.ndarray
+    albedo_texture: list
+    exitance_w_m2: np.ndarray
+    irradiance_w_m2: np.ndarray
+    radiosity_w_m2: np.ndarray
+    display_white_w_m2: float
+    png_scale_w_m2: float
+    up_axis: str = "Y"
+    meters_per_unit: float = 1.0
+    cameras: list = field(default_factory=list)
+
+
+def _split_vertices(tri_vertex: np.ndarray, uv0: np.ndarray | None, uv1: np.ndarray):
+    """Unique (vertex, uv0, uv1) per triangle corner -> (first corner of each new vertex (k,),
+    new index of every corner (f*3,))."""
+    cols = [tri_vertex.reshape(-1, 1).astype(np.int64),
+            np.ascontiguousarray(uv1.reshape(-1, 2), dtype=np.float64).view(np.int64)]
+    if uv0 is not None:
+        cols.append(np.ascontiguousarray(np.nan_to_num(uv0.reshape(-1, 2)), dtype=np.float64).view(np.int64))
+    key = np.hstack(cols)
+    _, first, inv = np.unique(key, axis=0, return_index=True, return_inverse=True)
+    return first, inv.reshape(-1)
+
+
+def _vertex_normals(pos: np.ndarray, tris: np.ndarray) -> np.ndarray:
+    """Area-weighted vertex normals (k,3) over the triangles that share a (split) vertex."""
+    v = pos[tris]
+    fn = np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0])
+    n = np.zeros_like(pos)
+    for c in range(3):
+        np.add.at(n, tris[:, c], fn)
+    ln = np.linalg.norm(n, axis=1, keepdims=True)
+    return np.where(ln > 0, n / np.maximum(ln, 1e-300), np.array([0.0, 0.0, 1.0]))
+
+
+def radiosity_image(scene, lm: Lightmap) -> np.ndarray:
+    """(h,w,3) float32 radiosity B = mean albedo x irradiance + emission per covered texel,
+    padding filled like the lightmap."""
+    img = np.zeros_like(lm.irradiance_w_m2)
+    cov = lm.covered
+    f = lm.face[cov].astype(np.int64)
+    img[cov] = (scene.tri_reflectance()[f] * lm.irradiance_w_m2[cov] + scene.tri_exitance()[f]).astype(np.float32)
+    out, _ = dilate(img, cov, lm.atlas.padding + 1)
+    return out
+
+
+def build_asset(solution, lm: Lightmap, png_scale_w_m2: float) -> LightmappedAsset:
+    """The lightmapped asset of ``solution`` with lightmap ``lm`` (its atlas covers every
+    receiving triangle; the others get lightmap coordinate 0)."""
+    scene = solution.prepared.scene
+    st1 = lm.atlas.uv * np.array([1.0, -1.0]) + np.array([0.0, 1.0])     # image v-down -> st
+    meshes = []
+    for o, name in enumerate(scene.object_names):
+        ids = np.nonzero(scene.tri_object == o)[0]
+        if len(ids) == 0:
+            continue
+        tv = scene.triangles[ids]
+        uv0 = None if scene.corner_uv0 is None else scene.corner_uv0[ids]
+        if uv0 is not None and np.all(np.isnan(uv0)):
+            uv0 = None
+        first, inv = _split_vertices(tv, uv0, st1[ids])
+        corner_vertex = tv.reshape(-1)[first]
+        tris = inv.reshape(-1, 3).astype(np.int64)
+        pos = scene.positions[corner_vertex]
+        meshes.append(AssetMesh(
+            name=name, positions=pos, normals=_vertex_normals(pos, tris),
+            uv0=None if uv0 is None else np.nan_to_num(uv0.reshape(-1, 2)[first]),
+            uv1=st1[ids].reshape(-1, 2)[first], triangles=tris,
+            tri_material=scene.tri_material[ids].astype(np.int32),
+            double_sided=bool(scene.tri_double_sided[ids].any())))
+    return LightmappedAsset(
+        source=scene.source, meshes=meshes, material_names=list(scene.material_names),
+        albedo=scene.material_reflectance.copy(), albedo_factor=scene.material_albedo_factor.copy(),
+        albedo_texture=list(scene.material_albedo_texture), exitance_w_m2=scene.material_exitance.copy(),
+        irradiance_w_m2=lm.irradiance_w_m2, radiosity_w_m2=radiosity_image(scene, lm),
+        display_white_w_m2=float(solution.params.display_white_w_m2), png_scale_w_m2=float(png_scale_w_m2),
+        up_axis=scene.up_axis, meters_per_unit=scene.meters_per_unit, cameras=list(scene.cameras))
