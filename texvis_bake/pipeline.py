@@ -93,7 +93,7 @@ def run_bake(job: BakeJob, progress: Progress | None = None) -> BakeResult:
             progress.update("baking vertex colours", force=True)
             baked = bake_vertex_colors(solution)
         else:
-            baked = build_asset(solution, lm, lightmap_info["png_scale_w_m2"])
+            baked = build_asset(solution, lm, lightmap_info["png_scale_w_m2"], with_radiosity=job.atlas.unlit)
         times["bake"] = time.perf_counter() - t
         t = time.perf_counter()
         progress.update(f"writing {out.name}", force=True)

@@ -40,7 +40,7 @@ class LightmappedAsset:
     reflectance, ``albedo_factor[m]`` x ``albedo_texture[m]`` the textured colour (texture
     None: the factor is the albedo), ``exitance_w_m2[m]`` emission. ``irradiance_w_m2`` (h,w,3)
     float32 the lightmap (row 0 at the top); ``radiosity_w_m2`` (h,w,3) float32 the radiosity
-    with the mean albedo (for unlit viewers). ``display_white_w_m2`` maps W/m^2 to display
+    with the mean albedo (unlit viewers; None unless asked for). ``display_white_w_m2`` maps W/m^2 to display
     values (1.0 = white); ``png_scale_w_m2`` is the irradiance stored as 1.0 in 8-bit images."""
 
     source: str
@@ -51,7 +51,7 @@ class LightmappedAsset:
     albedo_texture: list
     exitance_w_m2: np.ndarray
     irradiance_w_m2: np.ndarray
-    radiosity_w_m2: np.ndarray
+    radiosity_w_m2: np.ndarray | None
     display_white_w_m2: float
     png_scale_w_m2: float
     up_axis: str = "Y"
@@ -93,9 +93,10 @@ def radiosity_image(scene, lm: Lightmap) -> np.ndarray:
     return out
 
 
-def build_asset(solution, lm: Lightmap, png_scale_w_m2: float) -> LightmappedAsset:
+def build_asset(solution, lm: Lightmap, png_scale_w_m2: float, *, with_radiosity: bool = False) -> LightmappedAsset:
     """The lightmapped asset of ``solution`` with lightmap ``lm`` (its atlas covers every
-    receiving triangle; the others get lightmap coordinate 0)."""
+    receiving triangle; the others get lightmap coordinate 0); ``with_radiosity`` adds the
+    radiosity image (needed by unlit glTF only)."""
     scene = solution.prepared.scene
     st1 = lm.atlas.uv * np.array([1.0, -1.0]) + np.array([0.0, 1.0])     # image v-down -> st
     meshes = []
@@ -121,6 +122,6 @@ def build_asset(solution, lm: Lightmap, png_scale_w_m2: float) -> LightmappedAss
         source=scene.source, meshes=meshes, material_names=list(scene.material_names),
         albedo=scene.material_reflectance.copy(), albedo_factor=scene.material_albedo_factor.copy(),
         albedo_texture=list(scene.material_albedo_texture), exitance_w_m2=scene.material_exitance.copy(),
-        irradiance_w_m2=lm.irradiance_w_m2, radiosity_w_m2=radiosity_image(scene, lm),
+        irradiance_w_m2=lm.irradiance_w_m2, radiosity_w_m2=radiosity_image(scene, lm) if with_radiosity else None,
         display_white_w_m2=float(solution.params.display_white_w_m2), png_scale_w_m2=float(png_scale_w_m2),
         up_axis=scene.up_axis, meters_per_unit=scene.meters_per_unit, cameras=list(scene.cameras))

@@ -110,6 +110,8 @@ def write_gltf(path: Path, asset, *, lightmap_png: Path, overwrite: bool = False
         return _image(gltf, buf, data, file_name, _mime(file_name), file_name)
 
     if unlit:
+        if asset.radiosity_w_m2 is None:
+            raise ValueError("unlit glTF needs the asset's radiosity image (build_asset(with_radiosity=True))")
         baked = image(png_bytes(asset.radiosity_w_m2, white), f"{path.stem}_radiosity.png")
         gltf.extensionsUsed.append("KHR_materials_unlit")
     else:
@@ -122,8 +124,11 @@ def write_gltf(path: Path, asset, *, lightmap_png: Path, overwrite: bool = False
     tex_names = texture_file_names(asset)
     tex_index: dict[str, int] = {}
     emissive_used = False
+    double = np.zeros(len(asset.material_names), bool)
+    for md in asset.meshes:
+        double[np.unique(md.tri_material)] |= md.double_sided
     for m, name in enumerate(asset.material_names):
-        mat = pygltflib.Material(name=name, doubleSided=False)
+        mat = pygltflib.Material(name=name, doubleSided=bool(double[m]))
         pbr = pygltflib.PbrMetallicRoughness(metallicFactor=0.0, roughnessFactor=1.0)
         mat.extras = {"texvis:exitance_W_m2": [float(x) for x in asset.exitance_w_m2[m]]}
         if unlit:

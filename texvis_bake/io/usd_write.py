@@ -32,17 +32,37 @@ from ..outputs import atomic_path
 from . import register
 
 
-def _prim_path(name: str, used: set[str], root: str = "/texvis_baked") -> str:
-    from pxr import Tf
+class _PrimPaths:
+    """Unique, valid prim paths under ``root`` for object names (a name that would nest under or
+    above an earlier prim gets a ``_1``, ``_2``... suffix)."""
 
-    parts = [Tf.MakeValidIdentifier(p) for p in name.replace("\\", "/").split("/") if p]
-    path = root + "/" + "/".join(parts or ["mesh"])
-    base, i = path, 1
-    while path in used or any(u.startswith(path + "/") for u in used):
-        path = f"{base}_{i}"
-        i += 1
-    used.add(path)
-    return path
+    def __init__(self):
+        self.used: set[str] = set()
+        self.ancestors: set[str] = set()
+
+    def __call__(self, name: str, root: str = "/texvis_baked") -> str:
+        from pxr import Tf
+
+        parts = [Tf.MakeValidIdentifier(p) for p in name.replace("\\", "/").split("/") if p]
+        path = root + "/" + "/".join(parts or ["mesh"])
+        base, i = path, 1
+        while path in self.used or path in self.ancestors or self._under_used(path):
+            path = f"{base}_{i}"
+            i += 1
+        self.used.add(path)
+        head = path.rsplit("/", 1)[0]
+        while head and head not in self.ancestors:
+            self.ancestors.add(head)
+            head = head.rsplit("/", 1)[0]
+        return path
+
+    def _under_used(self, path: str) -> bool:
+        head = path.rsplit("/", 1)[0]
+        while head:
+            if head in self.used:
+                return True
+            head = head.rsplit("/", 1)[0]
+        return False
 
 
 def _new_stage(layer_path: Path, up_axis: str, meters_per_unit: float, custom: dict):
@@ -140,11 +160,11 @@ def _materials(stage, asset, lightmap_file: str, texture_files: list[str | None]
     from .. import radiometry
 
     white = asset.display_white_w_m2
-    used: set[str] = set()
+    prim_path = _PrimPaths()
     out = []
     for m, name in enumerate(asset.material_names):
         leaf = name.split("@")[0].rstrip("/").rsplit("/", 1)[-1] or "material"   # flat: Materials/<leaf>
-        full_path = _prim_path(leaf.replace(":", "_"), used, "/texvis_baked/Materials")
+        full_path = prim_path(leaf.replace(":", "_"), "/texvis_baked/Materials")
         full = UsdShade.Material.Define(stage, full_path)
         surf = UsdShade.Shader.Define(stage, f"{full_path}/Surface")
         surf.CreateIdAttr("UsdPreviewSurface")
@@ -159,7 +179,7 @@ def _materials(stage, asset, lightmap_file: str, texture_files: list[str | None]
         surf.CreateInput("roughness", Sdf.ValueTypeNames.Float).Set(1.0)
         full.CreateSurfaceOutput().ConnectToSource(surf.ConnectableAPI(), "surface")
 
-        lm_path = _prim_path(full_path.rsplit("/", 1)[1] + "_lightmapped", used, "/texvis_baked/Materials")
+        lm_path = prim_path(full_path.rsplit("/", 1)[1] + "_lightmapped", "/texvis_baked/Materials")
         lmm = UsdShade.Material.Define(stage, lm_path)
         ls = UsdShade.Shader.Define(stage, f"{lm_path}/Surface")
         ls.CreateIdAttr("UsdPreviewSurface")
@@ -265,13 +285,12 @@ def write_lightmapped(path: Path, asset, *, lightmap_exr: Path, overwrite: bool 
                         _place_file(t.data, None, path.parent / tex_dir / n, overwrite)
             stage = _new_stage(layer_path, asset.up_axis, asset.meters_per_unit, custom)
             refs = [None if n is None else f"{tex_dir}/{n}" for n in tex_names]
+            prim_path = _PrimPaths()
             mats = _materials(stage, asset, lm_ref, refs)
-            used: set[str] = set()
             for md in asset.meshes:
-                _write_mesh(stage, md, _prim_path(md.name, used, "/texvis_baked/Geometry"), mats,
-                            asset.meters_per_unit)
+                _write_mesh(stage, md, prim_path(md.name, "/texvis_baked/Geometry"), mats, asset.meters_per_unit)
             for cam in asset.cameras:
-                _write_camera(stage, _prim_path(cam.name, used, "/texvis_baked/Cameras"), cam, asset.meters_per_unit)
+                _write_camera(stage, prim_path(cam.name, "/texvis_baked/Cameras"), cam, asset.meters_per_unit)
             _save(stage, layer_path, tmp, usdz)
             del stage
         finally:
@@ -301,9 +320,9 @@ def write_vertex_colors(path: Path, bake, scene, *, overwrite: bool = False) -> 
         layer_path = tmp if not usdz else tmp.with_suffix(".usdc")
         try:
             stage = _new_stage(layer_path, scene.up_axis, scene.meters_per_unit, custom)
-            used: set[str] = set()
+            prim_path = _PrimPaths()
             for m in bake.meshes:
-                mesh = _mesh(stage, _prim_path(m.name, used), m.points / scene.meters_per_unit,
+                mesh = _mesh(stage, prim_path(m.name), m.points / scene.meters_per_unit,
                              m.face_vertex_counts, m.face_vertex_indices, m.double_sided)
                 pv = UsdGeom.PrimvarsAPI(mesh)
                 dc = pv.CreatePrimvar("displayColor", Sdf.ValueTypeNames.Color3fArray, UsdGeom.Tokens.vertex)

@@ -11,6 +11,7 @@ area: the midpoint rule on the next level of the quadtree.
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 QUAD_CHILD_UV = np.array([[0.0, 0.0], [0.5, 0.0], [0.5, 0.5], [0.0, 0.5]])  # lower-left corners
 
@@ -102,22 +103,48 @@ def descend(nverts: np.ndarray, param: np.ndarray) -> tuple[np.ndarray, np.ndarr
 
 
 def quad_inverse_bilinear(v: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """(u, w) (k,2) of ``points`` (k,3) in convex planar quads ``v`` (k,4,3) (Newton iterations)."""
-    uw = np.full((len(points), 2), 0.5)
-    for _ in range(12):
-        u, w = uw[:, 0], uw[:, 1]
-        p = _bilinear(v, u, w)
-        du = (1 - w)[:, None] * (v[:, 1] - v[:, 0]) + w[:, None] * (v[:, 2] - v[:, 3])
-        dw = (1 - u)[:, None] * (v[:, 3] - v[:, 0]) + u[:, None] * (v[:, 2] - v[:, 1])
-        r = points - p
-        # Least-squares Newton step on the 3x2 Jacobian.
-        a11 = np.einsum("ij,ij->i", du, du)
-        a12 = np.einsum("ij,ij->i", du, dw)
-        a22 = np.einsum("ij,ij->i", dw, dw)
-        b1 = np.einsum("ij,ij->i", du, r)
-        b2 = np.einsum("ij,ij->i", dw, r)
-        det = a11 * a22 - a12 * a12
-        det = np.where(np.abs(det) < 1e-300, 1e-300, det)
-        uw[:, 0] += (a22 * b1 - a12 * b2) / det
-        uw[:, 1] += (a11 * b2 - a12 * b1) / det
-    return np.clip(uw, 0.0, 1.0)
+    """(u, w) (k,2) of ``points`` (k,3) in convex planar quads ``v`` (k,4,3) (Newton iterations,
+    least squares on the 3x2 Jacobian; compiled, since the lightmap asks this for every texel)."""
+    v = np.ascontiguousarray(v, dtype=np.float64)
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    return _inverse_bilinear(v, points)
+
+
+@njit(cache=True)
+def _inverse_bilinear(v, points):
+    k = points.shape[0]
+    out = np.empty((k, 2))
+    for i in range(k):
+        u = 0.5
+        w = 0.5
+        for _ in range(12):
+            du0 = (1 - w) * (v[i, 1, 0] - v[i, 0, 0]) + w * (v[i, 2, 0] - v[i, 3, 0])
+            du1 = (1 - w) * (v[i, 1, 1] - v[i, 0, 1]) + w * (v[i, 2, 1] - v[i, 3, 1])
+            du2 = (1 - w) * (v[i, 1, 2] - v[i, 0, 2]) + w * (v[i, 2, 2] - v[i, 3, 2])
+            dw0 = (1 - u) * (v[i, 3, 0] - v[i, 0, 0]) + u * (v[i, 2, 0] - v[i, 1, 0])
+            dw1 = (1 - u) * (v[i, 3, 1] - v[i, 0, 1]) + u * (v[i, 2, 1] - v[i, 1, 1])
+            dw2 = (1 - u) * (v[i, 3, 2] - v[i, 0, 2]) + u * (v[i, 2, 2] - v[i, 1, 2])
+            a = (1 - u) * (1 - w)
+            b = u * (1 - w)
+            c = u * w
+            d = (1 - u) * w
+            r0 = points[i, 0] - (a * v[i, 0, 0] + b * v[i, 1, 0] + c * v[i, 2, 0] + d * v[i, 3, 0])
+            r1 = points[i, 1] - (a * v[i, 0, 1] + b * v[i, 1, 1] + c * v[i, 2, 1] + d * v[i, 3, 1])
+            r2 = points[i, 2] - (a * v[i, 0, 2] + b * v[i, 1, 2] + c * v[i, 2, 2] + d * v[i, 3, 2])
+            a11 = du0 * du0 + du1 * du1 + du2 * du2
+            a12 = du0 * dw0 + du1 * dw1 + du2 * dw2
+            a22 = dw0 * dw0 + dw1 * dw1 + dw2 * dw2
+            b1 = du0 * r0 + du1 * r1 + du2 * r2
+            b2 = dw0 * r0 + dw1 * r1 + dw2 * r2
+            det = a11 * a22 - a12 * a12
+            if abs(det) < 1e-300:
+                det = 1e-300
+            su = (a22 * b1 - a12 * b2) / det
+            sw = (a11 * b2 - a12 * b1) / det
+            u += su
+            w += sw
+            if abs(su) < 1e-13 and abs(sw) < 1e-13:
+                break
+        out[i, 0] = min(max(u, 0.0), 1.0)
+        out[i, 1] = min(max(w, 0.0), 1.0)
+    return out

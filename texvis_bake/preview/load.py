@@ -30,7 +30,8 @@ class PreviewScene:
     lightmap; ``tri_material`` (t,) int32; per material ``albedo_factor`` (m,3), ``albedo_texture``
     list of (h,w,3) float32 linear images or None, ``emission`` (m,3) display units, ``unlit``
     (m,) bool (the lightmap holds the final colour); ``lightmap`` (h,w,3) float32 display units
-    (irradiance / display white, or the colour itself where unlit)."""
+    (irradiance / display white, or the colour itself where unlit); ``tri_double_sided`` (t,)
+    bool (single-sided triangles are culled from behind, as renderers do)."""
 
     positions: np.ndarray
     uv0: np.ndarray
@@ -41,6 +42,7 @@ class PreviewScene:
     emission: np.ndarray
     unlit: np.ndarray
     lightmap: np.ndarray
+    tri_double_sided: np.ndarray | None = None
     cameras: list = field(default_factory=list)
 
 
@@ -133,4 +135,5 @@ def load_preview(path: str | Path) -> PreviewScene:
         cams.append(type(c)(c.name, mm, c.yfov_rad, c.aspect, c.near_m, c.far_m))
     return PreviewScene(corners.astype(np.float32), uv0, flip(scene.corner_uv1), scene.tri_material.copy(),
                         scene.material_albedo_factor.astype(np.float32), textures,
-                        (scene.material_exitance / white).astype(np.float32), unlit, lightmap, cams)
+                        (scene.material_exitance / white).astype(np.float32), unlit, lightmap,
+                        scene.tri_double_sided.copy(), cams)

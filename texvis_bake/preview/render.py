@@ -1,7 +1,8 @@
 """Draw a :class:`PreviewScene`: ``albedo x lightmap + emission`` (display units) x 2^EV, sRGB.
 
-One draw call per material; 2 x 2 supersampling (averaged here) smooths edges so golden images
-are stable. No face culling: both sides of every surface are drawn.
+One draw call per material and sidedness; 2 x 2 supersampling (averaged here) smooths edges so
+golden images are stable. Single-sided surfaces are culled from behind (so a camera outside a
+room sees in through its walls, as in a renderer); double-sided ones are drawn from both sides.
 """
 from __future__ import annotations
 
@@ -85,7 +86,8 @@ def render(scene: PreviewScene, view: View, size: tuple[int, int], exposure_ev: 
         ctx.viewport = (0, 0, sw, sh)
         ctx.clear(0.0, 0.0, 0.0, 1.0)
         ctx.enable(moderngl.DEPTH_TEST)
-        ctx.disable(moderngl.CULL_FACE)
+        ctx.front_face = "ccw"
+        ctx.cull_face = "back"
         prog["clip_from_world"].write(view.view_projection(w / h).T.astype(np.float32).tobytes())
         prog["gain"].value = float(2.0 ** exposure_ev)
         lightmap = _texture(ctx, scene.lightmap, repeat=False)
@@ -94,9 +96,15 @@ def render(scene: PreviewScene, view: View, size: tuple[int, int], exposure_ev: 
         prog["albedo_texture"].value = 1
         white = _texture(ctx, np.ones((1, 1, 3), np.float32), repeat=True)
         textures = [None if t is None else _texture(ctx, t, repeat=True) for t in scene.albedo_texture]
-        corner_material = np.repeat(scene.tri_material, 3)
-        for m in np.unique(scene.tri_material):
-            sel = corner_material == m
+        double = (scene.tri_double_sided if scene.tri_double_sided is not None
+                  else np.ones(len(scene.tri_material), bool))
+        groups = np.unique(np.column_stack([scene.tri_material, double]), axis=0)
+        for m, two_sided in groups:
+            sel = np.repeat((scene.tri_material == m) & (double == two_sided), 3)
+            if two_sided:
+                ctx.disable(moderngl.CULL_FACE)
+            else:
+                ctx.enable(moderngl.CULL_FACE)
             data = np.hstack([scene.positions[sel], scene.uv0[sel], scene.uv1[sel]]).astype(np.float32)
             vbo = ctx.buffer(data.tobytes())
             vao = ctx.vertex_array(prog, [(vbo, "3f 2f 2f", "position", "uv0", "uv1")])
