@@ -171,3 +171,23 @@ def test_golden_cornell_preview(cornell_outputs, golden, tmp_path, suffix):
     png = tmp_path / "cornell.png"
     assert main(["preview", str(cornell_outputs[suffix]), "-o", str(png), "--size", "256x256"]) == 0
     golden.check("cornell_preview", png)
+
+
+def test_obj_texture_coordinates_and_map_kd_reach_the_gltf(tmp_path):
+    from scene_files import write_png
+
+    write_png(tmp_path / "wood.png", (150, 100, 50))
+    (tmp_path / "q.mtl").write_text("newmtl floor\nKd 0.8 0.8 0.8\nmap_Kd wood.png\n"
+                                    "newmtl lamp\nKd 0 0 0\nKe 5 5 5\n")
+    (tmp_path / "q.obj").write_text(
+        "mtllib q.mtl\nv -1 0 -1\nv 1 0 -1\nv 1 0 1\nv -1 0 1\nv -0.2 1 -0.2\nv 0.2 1 -0.2\nv 0.2 1 0.2\n"
+        "v -0.2 1 0.2\nvt 0 0\nvt 2 0\nvt 2 2\nvt 0 2\nusemtl floor\nf 1/1 4/4 3/3 2/2\n"
+        "g lamp\nusemtl lamp\nf 5 8 7 6\n")
+    out = tmp_path / "q.glb"
+    assert main(["bake", str(tmp_path / "q.obj"), "-o", str(out), "-q"]) == 0
+    a, b = read_scene(tmp_path / "q.obj"), read_scene(out)
+    ia, ib = _sorted(a), _sorted(b)
+    floor = ~np.isnan(a.corner_uv0[ia]).any(axis=(1, 2))
+    assert floor.sum() == 2
+    np.testing.assert_allclose(b.corner_uv0[ib][floor], a.corner_uv0[ia][floor], atol=1e-6)
+    assert [t.data for t in b.material_albedo_texture if t] == [(tmp_path / "wood.png").read_bytes()]

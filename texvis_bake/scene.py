@@ -244,8 +244,8 @@ class SceneBuilder:
         for store, uv in ((self._uv0, uv0), (self._uv1, uv1)):
             if uv is not None:
                 uv = np.asarray(uv, dtype=np.float64).reshape(t, 3, 2)
-                if not np.all(np.isfinite(uv)):
-                    raise ReadError(self.source, "non-finite texture coordinates", name)
+                if np.any(np.isinf(uv)):       # NaN marks corners without coordinates
+                    raise ReadError(self.source, "infinite texture coordinates", name)
             store.append(uv)
         return obj
 

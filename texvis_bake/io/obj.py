@@ -15,7 +15,7 @@ import numpy as np
 from .. import radiometry
 from ..config import LoadOptions
 from ..errors import ReadError
-from ..scene import Scene, SceneBuilder
+from ..scene import Scene, SceneBuilder, Texture
 from . import register
 from .polygons import fan_triangulate
 from .textures import texture_mean_rgb
@@ -81,16 +81,19 @@ def read_obj(path: Path, options: LoadOptions) -> Scene:
     if options.meters_per_unit is None:
         b.note(str(path), "OBJ has no units: coordinates read as meters")
     verts: list[list[float]] = []
+    texcoords: list[list[float]] = []
+    bad_vt: list[int] = []
     materials: dict[str, dict] = {}
-    groups: list[tuple[str, list[list[int]], list[str]]] = []  # (name, faces, face materials)
+    groups: list[tuple[str, list[list[int]], list[str], list[list[int]]]] = []  # + texcoord indices
     cur_name = path.stem
     cur_faces: list[list[int]] = []
+    cur_uvs: list[list[int]] = []
     cur_mats: list[str] = []
     cur_mtl = ""
 
     def flush():
         if cur_faces:
-            groups.append((cur_name, list(cur_faces), list(cur_mats)))
+            groups.append((cur_name, list(cur_faces), list(cur_mats), list(cur_uvs)))
 
     for lineno, raw in enumerate(text.splitlines(), 1):
         line = raw.split("#", 1)[0].strip()
@@ -99,10 +102,27 @@ def read_obj(path: Path, options: LoadOptions) -> Scene:
         key, _, rest = line.replace("\t", " ").partition(" ")
         if key == "v":
             verts.append(_floats(rest.split(), 3, path, lineno))
+        elif key == "vt":
+            texcoords.append(_floats((rest.split() + ["0"])[:2], 2, path, lineno))
         elif key == "f":
-            idx = []
+            idx, tidx = [], []
             for tok in rest.split():
-                s = tok.split("/", 1)[0]
+                parts = tok.split("/")
+                s = parts[0]
+                t = parts[1] if len(parts) > 1 and parts[1] else None
+                if t is not None:
+                    try:
+                        ti = int(t)
+                    except ValueError:
+                        raise ReadError(path, f"malformed texture index {tok!r}", f"line {lineno}") from None
+                    ti = ti - 1 if ti > 0 else len(texcoords) + ti
+                    if 0 <= ti < len(texcoords):
+                        tidx.append(ti)
+                    elif not bad_vt:
+                        # Texture coordinates do not change the lighting: the face is kept without them.
+                        bad_vt.append(lineno)
+                        b.note(f"line {lineno}", f"texture index {tok} out of range (1..{len(texcoords)}): "
+                               "faces with such indices have no texture coordinates")
                 try:
                     i = int(s)
                 except ValueError:
@@ -114,10 +134,11 @@ def read_obj(path: Path, options: LoadOptions) -> Scene:
                 idx.append(i)
             if len(idx) >= 3:
                 cur_faces.append(idx)
+                cur_uvs.append(tidx if len(tidx) == len(idx) else [])
                 cur_mats.append(cur_mtl)
         elif key in ("o", "g"):
             flush()
-            cur_faces, cur_mats = [], []
+            cur_faces, cur_mats, cur_uvs = [], [], []
             cur_name = rest.strip() or f"{path.stem}_{len(groups)}"
         elif key == "usemtl":
             cur_mtl = rest.strip()
@@ -139,20 +160,31 @@ def read_obj(path: Path, options: LoadOptions) -> Scene:
                 b.note(name, "material not found in any mtllib; default reflectance used")
             return b.material(name or "<default>", np.full(3, options.default_reflectance))
         rho = m["Kd"]
+        texture = None
         if m["map_Kd"] is not None:
             rho = rho * texture_mean_rgb(m["map_Kd"], scene_file=path, element=f"material {name}")
-        return b.material(name, rho, radiometry.exitance_from_radiance(m["Ke"]))
+            texture = Texture(m["map_Kd"].name, m["map_Kd"].read_bytes(), "sRGB")
+        return b.material(name, rho, radiometry.exitance_from_radiance(m["Ke"]), albedo_texture=texture,
+                          albedo_factor=m["Kd"])
 
     double = options.double_sided == "always"
-    for name, faces, fmats in groups:
+    uv_table = np.asarray(texcoords, dtype=np.float64).reshape(-1, 2)
+    for name, faces, fmats, fuvs in groups:
         counts = np.array([len(f) for f in faces])
         flat = np.concatenate([np.asarray(f, dtype=np.int64) for f in faces])
         tris, face = fan_triangulate(counts, flat)
+        uv0 = None
+        if any(fuvs):
+            # Faces without vt get NaN corners (no texture coordinates there).
+            flat_t = np.concatenate([np.asarray(t if t else [-1] * len(f), dtype=np.int64)
+                                     for f, t in zip(faces, fuvs)])
+            ct, _ = fan_triangulate(counts, flat_t)
+            uv0 = np.where((ct >= 0)[..., None], uv_table[np.maximum(ct, 0)], np.nan)
         used, local = np.unique(tris, return_inverse=True)
         mat_of_face = np.array([material_index(m) for m in fmats], dtype=np.int32)
         emissive = bool(np.any(b.material_exitance_of(mat_of_face) > 0))
         b.add_mesh(name, positions[used], local.reshape(-1, 3), mat_of_face[face],
-                   source_faces=face, double_sided=double, is_light=emissive)
+                   source_faces=face, double_sided=double, is_light=emissive, uv0=uv0)
     return b.build()
 
 
