@@ -58,6 +58,19 @@ def build_parser() -> argparse.ArgumentParser:
                     help="exposure in stops (display value x 2^EV; 0: display white = 1.0)")
     pv.add_argument("--size", default="512x512", metavar="WxH", help="image size in pixels (default 512x512)")
     pv.add_argument("--overwrite", action="store_true", help="replace an existing image")
+    sw = sub.add_parser("sweep", help="bake a scene at several qualities with and without convolution links: "
+                        "error against time (CSV, Markdown, plot)")
+    sw.add_argument("scene", help="input scene")
+    sw.add_argument("-o", "--output", required=True, help="directory for sweep.csv, sweep.md, sweep.png")
+    sw.add_argument("--qualities", default="draft,low,medium,high",
+                    help="comma-separated presets or numbers (default draft,low,medium,high)")
+    sw.add_argument("--reference", default="mc", help="references: 'mc' (the Monte Carlo estimator at surface "
+                    "points, cached by scene content) and optionally ',mitsuba' (Mitsuba 3 render of the "
+                    "scene against the preview of the medium-quality bake)")
+    sw.add_argument("--points", type=int, default=4000, help="reference surface points (default 4000)")
+    sw.add_argument("--reference-samples", type=int, default=1024, help="paths per reference point (default 1024)")
+    sw.add_argument("--methods", default="convolution,plain", help="convolution, plain or both (default)")
+    sw.add_argument("--overwrite", action="store_true", help="replace existing sweep files")
     bench.add_argument("name", choices=["solve", "conv-link", "shadows", "atlas"],
                        help="solve: scaling on generated rooms; conv-link: one 256^2 convolution link; "
                             "shadows: office with/without convolution links against a reference; "
@@ -116,6 +129,10 @@ def main(argv: list[str] | None = None) -> int:
             print(f"preview {args.asset} -> {args.output}: camera {info['camera']}, "
                   f"{info['size'][0]}x{info['size'][1]}, {info['triangles']:,} triangles")
             return 0
+        if args.command == "sweep":
+            from .evaluate.cli import run_sweep_command
+
+            return run_sweep_command(args)
         if args.command == "bench":
             if args.name == "conv-link":
                 from .bench import shadows

@@ -48,9 +48,39 @@ class LoadOptions:
         minimum=0.0, maximum=1.0)
 
 
+QUALITY_PRESETS = {"draft": 0.0, "low": 1.0, "medium": 2.0, "high": 3.0, "ultra": 4.0}
+
+
+def quality_level(text: str) -> float:
+    """The quality knob's number: a preset name (draft 0, low 1, medium 2, high 3, ultra 4) or a
+    number in [0, 6]."""
+    key = str(text).strip().lower()
+    if key in QUALITY_PRESETS:
+        return QUALITY_PRESETS[key]
+    try:
+        q = float(key)
+    except ValueError:
+        raise ConfigError(f"quality: {text!r} is neither a preset ({', '.join(QUALITY_PRESETS)}) "
+                          "nor a number") from None
+    if not 0.0 <= q <= 6.0:
+        raise ConfigError(f"quality: {text!r} must lie in 0..6 (draft 0 ... ultra 4)")
+    return q
+
+
+def quality_factor(text: str) -> float:
+    """f = 2^(q - 2): every accuracy threshold is divided by f (medium: 1; each step: x2)."""
+    return 2.0 ** (quality_level(text) - 2.0)
+
+
 @dataclass(frozen=True)
 class SolverConfig:
     """Hierarchical radiosity with clustering (solve stage). Units are SI: m, m^2, W/m^2."""
+
+    quality: str = param(
+        "medium", "", "One knob for accuracy against time: draft, low, medium, high, ultra or a "
+        "number 0..6 (medium = 2). With f = 2^(q-2) it divides eps_max, eps and area_min by f, "
+        "a_min by max(f, 1), e_max by sqrt(f), multiplies t_max by f and the lightmap's automatic "
+        "side by sqrt(f); any of them given explicitly overrides the knob.")
 
     eps_max: float | None = param(
         None, "W/m^2", "Largest accepted error bound of one link on the receiver's radiosity "
@@ -68,9 +98,9 @@ class SolverConfig:
     a_min: float | None = param(
         None, "m^2", "Smallest receiver of a convolution link (seed A_min). Default: "
         "(scene diagonal / 10)^2.", minimum=0.0)
-    t_max: float = param(
-        0.05, "s", "Largest predicted FFT time C (2 + 2N) n^2 log2(n)^2 of one convolution link "
-        "(seed t_max); C is measured once per machine.", minimum=0.0)
+    t_max: float | None = param(
+        None, "s", "Largest predicted FFT time C (2 + 2N) n^2 log2(n)^2 of one convolution link "
+        "(seed t_max); C is measured once per machine. Default: 0.05 s.", minimum=0.0)
     max_sub_blockers: int = param(
         16, "", "Most blocker planes of one convolution link (each one more image and its FFTs).",
         minimum=1, maximum=64)
@@ -94,6 +124,9 @@ class SolverConfig:
         "by a short Monte Carlo pass before refinement.", minimum=0.0)
     seed: int = param(1, "", "Seed of every random choice (results are deterministic).")
     threads: int = param(0, "", "Threads for ray casting; 0 = all cores.", minimum=0)
+
+    def __post_init__(self):
+        quality_level(self.quality)          # refuse a bad knob value at once
 
 
 @dataclass(frozen=True)

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import contextlib
+import math
 import shutil
 import tempfile
 import time
@@ -12,7 +13,7 @@ from .bake.vertex_colors import bake_vertex_colors
 from .bake.asset import build_asset
 from .bake.atlas import atlas_from_uvs, build_atlas
 from .bake.lightmap import auto_density, bake_lightmap, png_scale_w_m2, receiving_triangles
-from .config import BakeJob, LightmapOptions
+from .config import BakeJob, LightmapOptions, quality_factor
 from .errors import ConfigError, WriteError
 from .io import read_scene, writer_for
 from .io.images import write_exr, write_png
@@ -85,7 +86,7 @@ def run_bake(job: BakeJob, progress: Progress | None = None) -> BakeResult:
         if want_lightmap:
             written += [lightmap_path, lightmap_path.with_suffix(".png")]
             lightmap_info, lm = bake_lightmap_files(job.atlas, job.solver.threads, solution, lightmap_path,
-                                                    times, progress, job.overwrite)
+                                                    times, progress, job.overwrite, quality=job.solver.quality)
             if not keep_lightmap:
                 lightmap_info.update(exr=None, png=None, embedded_in=str(out))
         t = time.perf_counter()
@@ -134,13 +135,14 @@ def build_lightmap_atlas(opts: LightmapOptions, threads: int, scene, mask, densi
 
 
 def bake_lightmap_files(opts: LightmapOptions, threads: int, solution, path: Path, times: dict,
-                        progress: Progress | None = None, overwrite: bool = False):
+                        progress: Progress | None = None, overwrite: bool = False, quality: str = "medium"):
     """Atlas, texels and the EXR + PNG files; adds their seconds to ``times`` ('atlas',
-    'texels', 'lightmap_files') and returns (the report's ``lightmap`` section, the Lightmap)."""
+    'texels', 'lightmap_files') and returns (the report's ``lightmap`` section, the Lightmap).
+    The automatic density follows the quality knob: about a (1024 sqrt(f))^2 atlas."""
     progress = progress or Progress(False)
     scene = solution.prepared.scene
     mask = receiving_triangles(scene)
-    density = opts.texels_per_m or auto_density(scene, mask)
+    density = opts.texels_per_m or auto_density(scene, mask, side=int(round(1024 * math.sqrt(quality_factor(quality)))))
     t = time.perf_counter()
     progress.update("lightmap atlas" + (" (input UVs)" if opts.reuse_uv else " (xatlas)"), force=True)
     atlas = build_lightmap_atlas(opts, threads, scene, mask, density)

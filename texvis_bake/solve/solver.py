@@ -7,12 +7,14 @@ whose error bound grew beyond ``eps_max`` and solves again from the previous ans
 """
 from __future__ import annotations
 
+import math
+
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..config import SolverConfig
+from ..config import SolverConfig, quality_factor, quality_level
 from ..prepare import Prepared
 from ..prepare.directions import DIRS
 from ..prepare.hierarchy import CLUSTER
@@ -40,6 +42,7 @@ class ResolvedParameters:
     convolution: bool
     tolerance: float
     display_white_source: str
+    quality: float = 2.0
 
     def as_dict(self) -> dict:
         return dict(self.__dict__)
@@ -52,15 +55,18 @@ def resolve_parameters(prepared: Prepared, cfg: SolverConfig) -> ResolvedParamet
     else:
         white, src = estimate_display_white(prepared, seed=cfg.seed), "estimated (2 x mean luminance, Monte Carlo, before refinement)"
     white = max(white, 1e-30)
+    f = quality_factor(cfg.quality)          # the one knob (config.QUALITY_PRESETS); medium: f = 1
     return ResolvedParameters(
         display_white_w_m2=white,
-        eps_max_w_m2=float(cfg.eps_max) if cfg.eps_max is not None else 0.05 * white,
-        eps_w_m2=float(cfg.eps) if cfg.eps is not None else 5e-4 * white,
-        area_min_m2=float(cfg.area_min) if cfg.area_min is not None else (diag / 256.0) ** 2,
-        e_max_m=float(cfg.e_max) if cfg.e_max is not None else diag / 50.0,
-        a_min_m2=float(cfg.a_min) if cfg.a_min is not None else (diag / 10.0) ** 2,
-        t_max_s=float(cfg.t_max), convolution=not cfg.no_convolution,
-        tolerance=cfg.tolerance, display_white_source=src)
+        eps_max_w_m2=float(cfg.eps_max) if cfg.eps_max is not None else 0.05 * white / f,
+        eps_w_m2=float(cfg.eps) if cfg.eps is not None else 5e-4 * white / f,
+        area_min_m2=float(cfg.area_min) if cfg.area_min is not None else (diag / 256.0) ** 2 / f,
+        e_max_m=float(cfg.e_max) if cfg.e_max is not None else diag / 50.0 / math.sqrt(f),
+        # A lower quality never shrinks the set of convolution receivers (they are the cheap way
+        # to a shadow); a higher one admits smaller receivers.
+        a_min_m2=float(cfg.a_min) if cfg.a_min is not None else (diag / 10.0) ** 2 / max(f, 1.0),
+        t_max_s=float(cfg.t_max) if cfg.t_max is not None else 0.05 * f, convolution=not cfg.no_convolution,
+        tolerance=cfg.tolerance, display_white_source=src, quality=quality_level(cfg.quality))
 
 
 @dataclass

@@ -1,0 +1,51 @@
+"""Error figures of a bake against a :class:`~texvis_bake.evaluate.reference.ReferenceSet`.
+
+All on luminance (Rec. 709) of radiosity B, W/m^2:
+
+* ``rel_rmse``   sqrt(mean (B - B_ref)^2) / mean B_ref over all points;
+* ``p95``        95th percentile of |B - B_ref| / display white;
+* ``mean_abs``   mean |B - B_ref| / display white;
+* ``penumbra``   mean |B - B_ref| / display white over the penumbra points only.
+
+``lightmap_radiosity`` reads B at the points the way the asset delivers it: the lightmap texel
+(bilinear, at the point's lightmap coordinate) x albedo + emission.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..solve.exposure import luminance
+
+
+def bilinear(image: np.ndarray, xy: np.ndarray) -> np.ndarray:
+    """(k,c) bilinear samples of ``image`` (h,w,c) at texel coordinates ``xy`` (k,2) (texel
+    centres at +0.5), clamped at the borders — what a GPU's linear filter does."""
+    h, w = image.shape[:2]
+    x = np.clip(xy[:, 0] - 0.5, 0, w - 1)
+    y = np.clip(xy[:, 1] - 0.5, 0, h - 1)
+    x0 = np.minimum(np.floor(x).astype(np.int64), w - 1)
+    y0 = np.minimum(np.floor(y).astype(np.int64), h - 1)
+    x1, y1 = np.minimum(x0 + 1, w - 1), np.minimum(y0 + 1, h - 1)
+    fx, fy = (x - x0)[:, None], (y - y0)[:, None]
+    return ((1 - fx) * (1 - fy) * image[y0, x0] + fx * (1 - fy) * image[y0, x1]
+            + (1 - fx) * fy * image[y1, x0] + fx * fy * image[y1, x1])
+
+
+def lightmap_radiosity(scene, lightmap, tri: np.ndarray, bary: np.ndarray) -> np.ndarray:
+    """(k,3) radiosity W/m^2 read from ``lightmap`` at points (tri, bary)."""
+    uv = np.einsum("ij,ijk->ik", bary, lightmap.atlas.uv_texels()[tri])
+    e = bilinear(lightmap.irradiance_w_m2.astype(np.float64), uv)
+    return scene.tri_reflectance()[tri] * e + scene.tri_exitance()[tri]
+
+
+def error_figures(radiosity_w_m2: np.ndarray, ref, display_white_w_m2: float) -> dict:
+    b = luminance(radiosity_w_m2)
+    r = luminance(ref.radiosity_w_m2)
+    d = np.abs(b - r)
+    pen = ref.penumbra
+    return {"rel_rmse": float(np.sqrt(np.mean((b - r) ** 2)) / max(float(np.mean(r)), 1e-300)),
+            "p95": float(np.percentile(d, 95) / display_white_w_m2),
+            "mean_abs": float(d.mean() / display_white_w_m2),
+            "penumbra": float(d[pen].mean() / display_white_w_m2) if pen.any() else float("nan"),
+            "penumbra_points": int(pen.sum()), "points": int(len(d)),
+            "reference_noise": float(np.mean(luminance(ref.stderr_w_m2)) / display_white_w_m2)}

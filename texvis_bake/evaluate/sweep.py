@@ -1,0 +1,228 @@
+"""``texvis-bake sweep SCENE -o DIR``: what each step of quality costs in seconds and buys in error.
+
+For every quality (the one knob) and method (convolution links, plain hierarchical radiosity
+from the same refiner) the scene is solved and its lightmap baked in memory; the error is read
+through the lightmap at the reference points (:mod:`.metrics`). The time of a run is solve +
+lightmap (atlas packing + texels; the xatlas charts are computed once and cached, so they are not
+charged to any run). Written into DIR:
+
+* ``sweep.csv``  one row per run, the seed's Fig. 15 columns included (links by kind,
+  convolution links, texture size and sub-blockers min/mean/max, FFTs);
+* ``sweep.md``   the same as a Markdown table, plus the time plain HR needs for each
+  convolution run's penumbra error (log-log interpolation along the plain curve);
+* ``sweep.png``  error against time, log-log, one curve per method (penumbra error and
+  relative RMSE side by side).
+"""
+from __future__ import annotations
+
+import csv
+import math
+import platform
+import time
+from pathlib import Path
+
+from ..config import SolverConfig, quality_factor, quality_level
+from ..errors import ConfigError
+from .metrics import error_figures, lightmap_radiosity
+from .reference import reference_set
+
+DEFAULT_QUALITIES = ("draft", "low", "medium", "high")
+COLUMNS = ["quality", "q", "method", "seconds", "solve_s", "lightmap_s", "rel_rmse", "p95", "mean_abs",
+           "penumbra", "elements", "links", "links_element_from_element", "links_element_from_cluster",
+           "links_cluster_from_element", "links_cluster_from_cluster", "links_from_directional",
+           "convolution_links", "texture_min", "texture_mean", "texture_max", "sub_blockers_min",
+           "sub_blockers_mean", "sub_blockers_max", "ffts", "atlas", "texels_per_m"]
+
+
+def _run(scene, prepared, quality: str, convolution: bool, ref, mask, threads: int) -> dict:
+    from ..bake.atlas import build_atlas
+    from ..bake.lightmap import auto_density, bake_lightmap
+    from ..solve.solver import solve
+
+    cfg = SolverConfig(quality=quality, no_convolution=not convolution, threads=threads)
+    t0 = time.perf_counter()
+    sol = solve(prepared, cfg)
+    t_solve = time.perf_counter() - t0
+    t1 = time.perf_counter()
+    density = auto_density(scene, mask, side=int(round(1024 * math.sqrt(quality_factor(quality)))))
+    atlas = build_atlas(scene, density, 4096, 2, threads, mask)
+    lm = bake_lightmap(sol, atlas, mask)
+    t_lm = time.perf_counter() - t1
+    white = sol.params.display_white_w_m2
+    err = error_figures(lightmap_radiosity(scene, lm, ref.tri, ref.bary), ref, white)
+    c = sol.counts()
+    links = c["links"]
+    tex = sol.textures.summary() if sol.textures is not None and len(sol.textures) else {}
+    ts, sb = tex.get("texture_size") or {}, tex.get("sub_blockers") or {}
+    return {"quality": quality, "q": quality_level(quality), "method": "convolution" if convolution else "plain HR",
+            "seconds": t_solve + t_lm, "solve_s": t_solve, "lightmap_s": t_lm, **err,
+            "elements": c["leaf_elements"], "links": links["total"],
+            **{f"links_{k}": links.get(k, 0) for k in ("element_from_element", "element_from_cluster",
+                                                       "cluster_from_element", "cluster_from_cluster",
+                                                       "from_directional")},
+            "convolution_links": int(tex.get("links", 0)),
+            "texture_min": ts.get("min", ""), "texture_mean": ts.get("mean", ""), "texture_max": ts.get("max", ""),
+            "sub_blockers_min": sb.get("min", ""), "sub_blockers_mean": sb.get("mean", ""),
+            "sub_blockers_max": sb.get("max", ""), "ffts": int(tex.get("ffts", 0)),
+            "atlas": f"{atlas.width}x{atlas.height}", "texels_per_m": atlas.texels_per_m, "display_white": white}
+
+
+def plain_time_for(error: float, plain: list[dict], key: str = "penumbra") -> float | None:
+    """Seconds plain HR needs for ``error``: log-log interpolation between the two plain runs
+    that bracket it (None when no plain run is that accurate)."""
+    runs = sorted(plain, key=lambda r: r["seconds"])
+    if runs and runs[0][key] <= error:
+        return runs[0]["seconds"]
+    for a, b in zip(runs, runs[1:]):
+        if a[key] > error >= b[key] and a[key] > 0 and b[key] > 0:
+            s = math.log(error / a[key]) / math.log(b[key] / a[key])
+            return math.exp(math.log(a["seconds"]) + s * math.log(b["seconds"] / a["seconds"]))
+    return None
+
+
+def run_sweep(scene_path: str | Path, qualities=DEFAULT_QUALITIES, *, methods=("convolution", "plain HR"),
+              points: int = 4000, reference_samples: int = 1024, threads: int = 0, progress=print) -> dict:
+    from ..bake.lightmap import receiving_triangles
+    from ..io import read_scene
+    from ..prepare import prepare
+    from ..solve.solver import solve
+
+    for q in qualities:
+        quality_level(q)
+    scene = read_scene(scene_path)
+    prepared = prepare(scene, threads=threads)
+    try:
+        t0 = time.perf_counter()
+        ref = reference_set(scene, prepared.rays, points=points, samples=reference_samples)
+        progress(f"reference: {points} points x {reference_samples} paths "
+                 f"({'cached' if ref.cached else f'{time.perf_counter() - t0:.1f} s'}), "
+                 f"{int(ref.penumbra.sum())} in penumbra")
+        mask = receiving_triangles(scene)
+        # Warm-up: compiled kernels, and the xatlas charts (cached by mesh content, as in a re-bake).
+        from ..bake.atlas import build_atlas
+        from ..bake.lightmap import auto_density, bake_lightmap
+
+        warm = solve(prepared, SolverConfig(quality="draft"))
+        bake_lightmap(warm, build_atlas(scene, auto_density(scene, mask, 256), 4096, 2, threads, mask), mask)
+        rows = []
+        for q in qualities:
+            for method in methods:
+                row = _run(scene, prepared, q, method == "convolution", ref, mask, threads)
+                rows.append(row)
+                progress(f"{q:>8s} {method:12s} {row['seconds']:7.2f} s  penumbra {row['penumbra']:.4f}  "
+                         f"rel RMSE {row['rel_rmse']:.4f}")
+    finally:
+        prepared.close()
+    plain = [r for r in rows if r["method"] == "plain HR"]
+    for r in rows:
+        if r["method"] == "convolution":
+            need = plain_time_for(r["penumbra"], plain)
+            r["plain_s_for_equal_penumbra"] = need
+            r["ratio"] = need / r["seconds"] if need else None
+            solve_runs = [dict(x, seconds=x["solve_s"]) for x in plain]
+            need_solve = plain_time_for(r["penumbra"], solve_runs)
+            r["plain_solve_s_for_equal_penumbra"] = need_solve
+            r["solve_ratio"] = need_solve / r["solve_s"] if need_solve else None
+    return {"scene": str(scene_path), "triangles": int(scene.n_triangles), "points": points,
+            "penumbra_points": int(ref.penumbra.sum()), "reference_samples": reference_samples,
+            "reference_noise": rows[0]["reference_noise"] if rows else None,
+            "machine": f"{platform.machine()}, {__import__('os').cpu_count()} cores, Python {platform.python_version()}",
+            "date": time.strftime("%Y-%m-%d"), "rows": rows}
+
+
+def _fmt(v) -> str:
+    if isinstance(v, float):
+        return f"{v:.4g}" if abs(v) < 1000 else f"{v:,.0f}"
+    if isinstance(v, int):
+        return f"{v:,}"
+    return str(v) if v is not None else ""
+
+
+def write_csv(result: dict, path: Path) -> None:
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=COLUMNS + ["plain_s_for_equal_penumbra", "ratio", "plain_solve_s_for_equal_penumbra",
+                                               "solve_ratio"], extrasaction="ignore")
+        w.writeheader()
+        for r in result["rows"]:
+            w.writerow({k: ("" if r.get(k) is None else r.get(k, "")) for k in w.fieldnames})
+
+
+def markdown(result: dict) -> str:
+    head = ["quality", "method", "seconds", "solve s", "lightmap s", "penumbra err", "rel RMSE", "p95 err",
+            "elements", "links", "conv links", "texture min/mean/max", "sub-blockers min/mean/max", "FFTs"]
+    lines = [f"Sweep of `{result['scene']}` ({result['triangles']:,} triangles) on {result['machine']}, "
+             f"{result['date']}. Reference: {result['points']} points x {result['reference_samples']} paths "
+             f"(noise {result['reference_noise']:.4f} of display white per point), "
+             f"{result['penumbra_points']} in penumbra. Errors relative to display white (p95, penumbra) or to "
+             "the mean (RMSE), read through the lightmap.", "",
+             "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in result["rows"]:
+        conv = r["method"] == "convolution" and r["convolution_links"]
+        tex = f"{r['texture_min']}/{_fmt(r['texture_mean'])}/{r['texture_max']}" if conv else "–"
+        sub = f"{r['sub_blockers_min']}/{_fmt(r['sub_blockers_mean'])}/{r['sub_blockers_max']}" if conv else "–"
+        cells = [r["quality"], r["method"], _fmt(r["seconds"]), _fmt(r["solve_s"]), _fmt(r["lightmap_s"]),
+                 _fmt(r["penumbra"]), _fmt(r["rel_rmse"]), _fmt(r["p95"]), _fmt(r["elements"]), _fmt(r["links"]),
+                 _fmt(r["convolution_links"]) if r["method"] == "convolution" else "–", tex, sub,
+                 _fmt(r["ffts"]) if r["method"] == "convolution" else "–"]
+        lines.append("| " + " | ".join(str(c) for c in cells) + " |")
+    lines += ["", "Time plain HR needs for each convolution run's penumbra error (log-log interpolation along "
+              "the plain curve), whole bake (solve + lightmap) and solve alone:", ""]
+    for r in result["rows"]:
+        if r["method"] != "convolution" or "ratio" not in r:
+            continue
+        if r.get("ratio"):
+            text = (f"- {r['quality']}: bake {r['plain_s_for_equal_penumbra']:.2f} s against {r['seconds']:.2f} s: "
+                    f"**{r['ratio']:.1f}x**")
+            if r.get("solve_ratio"):
+                text += (f"; solve {r['plain_solve_s_for_equal_penumbra']:.2f} s against {r['solve_s']:.2f} s: "
+                         f"**{r['solve_ratio']:.1f}x**")
+            lines.append(text)
+        else:
+            lines.append(f"- {r['quality']}: no plain run of the sweep reached penumbra error {r['penumbra']:.4f}")
+    return "\n".join(lines) + "\n"
+
+
+def plot(result: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4), dpi=110)
+    for ax, key, label in ((axes[0], "penumbra", "penumbra error (of display white)"),
+                           (axes[1], "rel_rmse", "relative RMSE")):
+        for method, style in (("convolution", "o-"), ("plain HR", "s--")):
+            runs = [r for r in result["rows"] if r["method"] == method and r[key] > 0]
+            if not runs:
+                continue
+            ax.loglog([r["seconds"] for r in runs], [r[key] for r in runs], style, label=method)
+            for r in runs:
+                ax.annotate(r["quality"], (r["seconds"], r[key]), fontsize=7, xytext=(3, 3), textcoords="offset points")
+        ax.set_xlabel("time (s): solve + lightmap")
+        ax.set_ylabel(label)
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend()
+    fig.suptitle(f"{Path(result['scene']).name}: error against time", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def write_sweep(result: dict, out_dir: str | Path, overwrite: bool = False) -> list[Path]:
+    """sweep.csv, sweep.md and sweep.png in ``out_dir`` (each written atomically)."""
+    from ..outputs import atomic_path
+
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"{out}: exists and is not a directory")
+    out.mkdir(parents=True, exist_ok=True)
+    files = [out / "sweep.csv", out / "sweep.md", out / "sweep.png"]
+    for f in files:
+        with atomic_path(f, overwrite) as tmp:
+            if f.suffix == ".csv":
+                write_csv(result, tmp)
+            elif f.suffix == ".md":
+                tmp.write_text(markdown(result))
+            else:
+                plot(result, tmp)
+    return files
