@@ -1,6 +1,11 @@
 """Converged reference radiosity at surface points, cached by scene content.
 
-Points are spread by area over the surfaces that reflect light (emitters excluded). Each point
+Points are spread by area over the surfaces that reflect light (emitters excluded) and can be
+seen: a point sealed off by the geometry around it (the floor under a box, a ceiling behind a
+light mounted flush) is dropped — nothing renders it, and its value would only measure how a
+method treats hidden surface. Sealed: at least 95 % of 64 cosine-distributed rays hit, within
+0.5 % of the scene diagonal or on the back of a single-sided surface (the inside of a closed
+object). Each point
 also gets the fraction of its direct light that is blocked (256 rays towards random points of
 the emitters, cosine-weighted); points with 5-95 % blocked are the *penumbra*: where the
 reference's gradient is high and where methods of visibility differ. Cached under
@@ -19,7 +24,7 @@ import numpy as np
 from ..cache import cache_root
 from ..reference import ReferenceEstimator, sample_surface_points
 
-REFERENCE_VERSION = 1
+REFERENCE_VERSION = 3
 
 
 @dataclass
@@ -80,6 +85,30 @@ def blocked_fraction(scene, rays, tri: np.ndarray, bary: np.ndarray, k: int = 25
     return out
 
 
+def sealed(scene, rays, tri: np.ndarray, bary: np.ndarray, rays_per_point: int = 64, seed: int = 5) -> np.ndarray:
+    """(n,) bool: points closed off by the geometry around them (see the module docstring)."""
+    rng = np.random.default_rng(seed)
+    n = scene.triangle_normals()[tri]
+    p = np.einsum("ij,ijk->ik", bary, scene.positions[scene.triangles[tri]])
+    a = np.where(np.abs(n[:, :1]) < 0.9, np.array([[1.0, 0, 0]]), np.array([[0, 1.0, 0]]))
+    t1 = np.cross(n, a)
+    t1 /= np.linalg.norm(t1, axis=1, keepdims=True)
+    t2 = np.cross(n, t1)
+    u = rng.random((len(tri), rays_per_point, 2))
+    r, phi = np.sqrt(u[..., 0]), 2 * np.pi * u[..., 1]
+    z = np.sqrt(np.maximum(1 - r * r, 0))
+    d = ((r * np.cos(phi))[..., None] * t1[:, None] + (r * np.sin(phi))[..., None] * t2[:, None]
+         + z[..., None] * n[:, None]).reshape(-1, 3)
+    diag = max(scene.diagonal(), 1e-12)
+    origin = np.repeat(p + 1e-6 * diag * n, rays_per_point, axis=0)
+    hit, dist, _, _ = rays.intersect(origin, d)
+    ok = hit >= 0
+    h = np.maximum(hit, 0)
+    back = ok & ((d * scene.triangle_normals()[h]).sum(axis=1) > 0) & ~scene.tri_double_sided[h]
+    closed = ok & ((dist < 5e-3 * diag) | back)
+    return closed.reshape(len(tri), rays_per_point).mean(axis=1) >= 0.95
+
+
 def reference_set(scene, rays, points: int = 4000, samples: int = 1024, seed: int = 7,
                   use_cache: bool = True) -> ReferenceSet:
     """The reference at ``points`` random points with ``samples`` paths each (see module doc)."""
@@ -94,7 +123,10 @@ def reference_set(scene, rays, points: int = 4000, samples: int = 1024, seed: in
             pass
     t0 = time.perf_counter()
     receivers = (scene.tri_reflectance().max(axis=1) > 0) & ~(scene.tri_exitance().max(axis=1) > 0)
-    tri, bary = sample_surface_points(scene, points, seed=seed, tri_mask=receivers)
+    # Draw extra points, drop the sealed ones, keep ``points`` of the rest.
+    tri, bary = sample_surface_points(scene, int(points * 1.5) + 16, seed=seed, tri_mask=receivers)
+    keep = ~sealed(scene, rays, tri, bary)
+    tri, bary = tri[keep][:points], bary[keep][:points]
     est = ReferenceEstimator(scene, rays).radiosity(tri, bary, samples=samples, seed=seed + 1)
     frac = blocked_fraction(scene, rays, tri, bary, seed=seed + 2)
     pen = (frac > 0.05) & (frac < 0.95)

@@ -26,9 +26,11 @@ visibility is not proven full, in this order:
    of one plane each; that cannot draw a chair leg standing on the floor (the seed's "chair
    feet"), whose penumbra grows from nothing at its foot;
 6. predicted time C (2 + 2N) n^2 log2(n)^2 <= ``t_max`` ("over t_max");
-7. (checked before 5) R faces the main direction within 60 degrees ("receiver oblique"): a
+7. (checked before 5) R faces the main direction within 45 degrees ("receiver oblique"): a
    receiver seen at a grazing angle projects onto a sliver of the mask plane, its texels
-   stretched along it (measured: shadows under a shelf lost on the wall below a ceiling patch).
+   stretched along it (measured: shadows under a shelf lost on the wall below a ceiling patch;
+   at 60 degrees the Cornell box's back wall, lit from the ceiling, got a seam at the tall
+   block's height once elements were finer, and its error rose with the quality knob).
 
 Pairs refused for 5 or 6 are tried again on their children (smaller receivers see fewer
 blockers and need smaller textures); other refusals hold for the children too. Pairs failing 3
@@ -52,7 +54,7 @@ REASONS = ("energy below eps", "receiver small", "no blockers", "shadow smooth",
 R_ENERGY, R_SMALL, R_NONE, R_SMOOTH, R_PENUMBRA, R_TIME, R_OBLIQUE = range(7)
 # A receiver seen at a grazing angle from the source projects onto a sliver of the mask plane
 # (a wall under a ceiling patch next to it): its texels would stretch along the wall.
-MIN_FACING_COS = 0.5
+MIN_FACING_COS = 0.7
 N_MIN, N_MAX = 16, 512
 
 
