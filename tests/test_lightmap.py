@@ -97,3 +97,31 @@ def test_cli_writes_exr_and_png(tmp_path, samples_dir):
     assert main(["bake", str(samples_dir / "occluder_floor.usda"), "-o", str(tmp_path / "p.usda"),
                  "--lightmap", str(tmp_path / "lm.png"), "-q"]) == 2
     assert not (tmp_path / "p.usda").exists()
+
+
+def test_compiled_leaf_descent_matches_the_array_descent(cornell):
+    """Solution.locate walks to the leaves with a compiled kernel; the array version
+    (prepare.elements.descend, level by level) must find the same leaves and parameters."""
+    from texvis_bake.prepare.elements import descend
+    from texvis_bake.reference import sample_surface_points
+
+    scene, sol, _, _, _ = cornell
+    nd = sol.hierarchy.nodes
+    tri, bary = sample_surface_points(scene, 20000, seed=4)
+    node, param = sol.locate(tri, bary)
+    # The roots' parameters: locate with every node seen as a leaf.
+    saved = nd.n_children
+    try:
+        nd.n_children = np.zeros_like(saved)
+        n_ref, p_ref = sol.locate(tri, bary)
+    finally:
+        nd.n_children = saved
+    active = np.nonzero(nd.n_children[n_ref] > 0)[0]
+    assert len(active) > 1000                     # most points start above a leaf
+    while len(active):
+        child, p2 = descend(nd.nverts[n_ref[active]], p_ref[active])
+        n_ref[active] = nd.first_child[n_ref[active]] + child
+        p_ref[active] = p2
+        active = active[nd.n_children[n_ref[active]] > 0]
+    np.testing.assert_array_equal(node, n_ref)
+    np.testing.assert_allclose(param, p_ref, atol=1e-12)

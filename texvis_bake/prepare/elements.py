@@ -102,6 +102,48 @@ def descend(nverts: np.ndarray, param: np.ndarray) -> tuple[np.ndarray, np.ndarr
     return child, out
 
 
+@njit(cache=True)
+def descend_to_leaves(node, param, n_children, first_child, nverts):
+    """Walk each point from ``node`` (k,) down to the leaf containing it, updating ``node`` and
+    ``param`` (k,3) in place with the same child numbering as :func:`descend` (compiled: the
+    lightmap locates every texel this way)."""
+    for i in range(node.shape[0]):
+        n = node[i]
+        a, b, c = param[i, 0], param[i, 1], param[i, 2]
+        while n_children[n] > 0:
+            if nverts[n] == 4:
+                iu = a >= 0.5
+                iw = b >= 0.5
+                if not iw:
+                    k = 1 if iu else 0
+                else:
+                    k = 2 if iu else 3
+                a = min(max(2 * a - (1.0 if iu else 0.0), 0.0), 1.0)
+                b = min(max(2 * b - (1.0 if iw else 0.0), 0.0), 1.0)
+                c = 0.0
+            else:
+                if a >= 0.5:
+                    k = 0
+                    r0, r1, r2 = 2 * a - 1, 2 * b, 2 * c
+                elif b >= 0.5:
+                    k = 1
+                    r0, r1, r2 = 2 * a, 2 * b - 1, 2 * c
+                elif c >= 0.5:
+                    k = 2
+                    r0, r1, r2 = 2 * a, 2 * b, 2 * c - 1
+                else:
+                    k = 3
+                    r0, r1, r2 = 1 - 2 * a, 1 - 2 * b, 1 - 2 * c
+                r0 = min(max(r0, 0.0), 1.0)
+                r1 = min(max(r1, 0.0), 1.0)
+                r2 = min(max(r2, 0.0), 1.0)
+                t = max(r0 + r1 + r2, 1e-300)
+                a, b, c = r0 / t, r1 / t, r2 / t
+            n = first_child[n] + k
+        node[i] = n
+        param[i, 0], param[i, 1], param[i, 2] = a, b, c
+
+
 def quad_inverse_bilinear(v: np.ndarray, points: np.ndarray) -> np.ndarray:
     """(u, w) (k,2) of ``points`` (k,3) in convex planar quads ``v`` (k,4,3) (Newton iterations,
     least squares on the 3x2 Jacobian; compiled, since the lightmap asks this for every texel)."""

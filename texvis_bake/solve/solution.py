@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..prepare.elements import descend, quad_inverse_bilinear
+from ..prepare.elements import descend_to_leaves, quad_inverse_bilinear
 from ..prepare.hierarchy import CLUSTER, ELEMENT
 from .gather import corner_extrapolation
 
@@ -72,14 +72,12 @@ class Solution:
         if np.any(q):
             world = np.einsum("ij,ijk->ik", bary[q], self._tri_vertices(tri[q]))
             param[q, :2] = quad_inverse_bilinear(pt.verts[patch[q]], world)
-        node = h.patch_node[patch]
-        active = np.nonzero(nd.n_children[node] > 0)[0]
-        while len(active):
-            n_act = node[active]
-            child, p2 = descend(nd.nverts[n_act], param[active])
-            node[active] = nd.first_child[n_act] + child
-            param[active] = p2
-            active = active[nd.n_children[node[active]] > 0]
+        node = h.patch_node[patch].astype(np.int64)
+        param = np.ascontiguousarray(param, dtype=np.float64)
+        n = nd.n
+        descend_to_leaves(node, param, np.ascontiguousarray(nd.n_children[:n]),
+                          np.ascontiguousarray(nd.first_child[:n]).astype(np.int64),
+                          np.ascontiguousarray(nd.nverts[:n]))
         return node, param
 
     def evaluate(self, face_ids, barycentrics, *, back=None, smooth: bool = True) -> np.ndarray:
