@@ -104,9 +104,19 @@ def _jobs_from_args(args: argparse.Namespace) -> list[BakeJob]:
     return out
 
 
+def _terminated(signum, frame):
+    # A kill (SIGTERM) unwinds like Ctrl-C, so temporary outputs are removed on the way out.
+    raise KeyboardInterrupt
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    import signal
+    import threading
+
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, _terminated)
     try:
         if args.command == "bake":
             from .pipeline import run_bake

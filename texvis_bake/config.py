@@ -124,6 +124,13 @@ class SolverConfig:
         "by a short Monte Carlo pass before refinement.", minimum=0.0)
     seed: int = param(1, "", "Seed of every random choice (results are deterministic).")
     threads: int = param(0, "", "Threads for ray casting; 0 = all cores.", minimum=0)
+    time_limit: float | None = param(
+        None, "s", "Stop the bake with an error once it has run this long (checked at every "
+        "refinement batch, solver pass and stage). Default: no limit.", minimum=0.0)
+    max_memory: float | None = param(
+        None, "MiB", "Stop the bake with an error before its resident memory, or the memory its "
+        "element and link counts predict, exceeds this. Default: 85% of the machine's memory.",
+        minimum=1.0)
 
     def __post_init__(self):
         quality_level(self.quality)          # refuse a bad knob value at once

@@ -17,6 +17,7 @@ from .config import BakeJob, LightmapOptions, quality_factor
 from .errors import ConfigError, WriteError
 from .io import read_scene, writer_for
 from .io.images import write_exr, write_png
+from .limits import Budget
 from .outputs import check_writable
 from .prepare import prepare
 from .progress import Progress
@@ -66,10 +67,12 @@ def run_bake(job: BakeJob, progress: Progress | None = None) -> BakeResult:
         check_writable(lightmap_path, job.overwrite)
         check_writable(lightmap_path.with_suffix(".png"), job.overwrite)
     times: dict[str, float] = {}
+    budget = Budget(job.solver.time_limit, job.solver.max_memory)
     t0 = time.perf_counter()
     progress.update("loading", force=True)
     scene = read_scene(job.scene, job.load)
     times["load"] = time.perf_counter() - t0
+    budget.check("loading the scene")
     if not scene.has_light() and not job.load.allow_no_lights:
         raise ConfigError(f"{job.scene}: the scene has no light and no emissive surface; it would "
                           "bake black (pass --allow-no-lights to bake it anyway)")
@@ -80,13 +83,15 @@ def run_bake(job: BakeJob, progress: Progress | None = None) -> BakeResult:
     try:
         times["prepare"] = time.perf_counter() - t
         t = time.perf_counter()
-        solution = solve(prepared, job.solver, progress=progress.update)
+        budget.check("preparing the hierarchy", 0, prepared.hierarchy.nodes.n)
+        solution = solve(prepared, job.solver, progress=progress.update, budget=budget)
         times["solve"] = time.perf_counter() - t
         lightmap_info = lm = None
         if want_lightmap:
             written += [lightmap_path, lightmap_path.with_suffix(".png")]
             lightmap_info, lm = bake_lightmap_files(job.atlas, job.solver.threads, solution, lightmap_path,
-                                                    times, progress, job.overwrite, quality=job.solver.quality)
+                                                    times, progress, job.overwrite, quality=job.solver.quality,
+                                                    budget=budget)
             if not keep_lightmap:
                 lightmap_info.update(exr=None, png=None, embedded_in=str(out))
         t = time.perf_counter()
@@ -135,7 +140,8 @@ def build_lightmap_atlas(opts: LightmapOptions, threads: int, scene, mask, densi
 
 
 def bake_lightmap_files(opts: LightmapOptions, threads: int, solution, path: Path, times: dict,
-                        progress: Progress | None = None, overwrite: bool = False, quality: str = "medium"):
+                        progress: Progress | None = None, overwrite: bool = False, quality: str = "medium",
+                        budget: Budget | None = None):
     """Atlas, texels and the EXR + PNG files; adds their seconds to ``times`` ('atlas',
     'texels', 'lightmap_files') and returns (the report's ``lightmap`` section, the Lightmap).
     The automatic density follows the quality knob: about a (1024 sqrt(f))^2 atlas."""
@@ -147,10 +153,14 @@ def bake_lightmap_files(opts: LightmapOptions, threads: int, solution, path: Pat
     progress.update("lightmap atlas" + (" (input UVs)" if opts.reuse_uv else " (xatlas)"), force=True)
     atlas = build_lightmap_atlas(opts, threads, scene, mask, density)
     times["atlas"] = time.perf_counter() - t
+    if budget is not None:
+        budget.check("packing the lightmap atlas")
     t = time.perf_counter()
     progress.update("lightmap texels", force=True)
     lm = bake_lightmap(solution, atlas, mask)
     times["texels"] = time.perf_counter() - t
+    if budget is not None:
+        budget.check("evaluating the lightmap texels")
     t = time.perf_counter()
     scale = png_scale_w_m2(solution.params.display_white_w_m2, lm.irradiance_w_m2[lm.covered])
     write_exr(path, lm.irradiance_w_m2, overwrite=overwrite)

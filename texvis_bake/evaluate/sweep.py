@@ -34,15 +34,27 @@ COLUMNS = ["quality", "q", "method", "seconds", "solve_s", "lightmap_s", "rel_rm
            "sub_blockers_mean", "sub_blockers_max", "ffts", "atlas", "texels_per_m"]
 
 
-def _run(scene, prepared, quality: str, convolution: bool, ref, mask, threads: int) -> dict:
-    from ..bake.atlas import build_atlas
-    from ..bake.lightmap import auto_density, bake_lightmap
+def _run(scene, quality: str, convolution: bool, ref, mask, threads: int) -> dict:
+    from ..prepare import prepare
     from ..solve.solver import solve
 
     cfg = SolverConfig(quality=quality, no_convolution=not convolution, threads=threads)
-    t0 = time.perf_counter()
-    sol = solve(prepared, cfg)
-    t_solve = time.perf_counter() - t0
+    # A fresh hierarchy per run: a solve subdivides it, and a second solve on the same one
+    # would start from the first one's elements (a different, order-dependent result).
+    prepared = prepare(scene, threads=threads)
+    try:
+        t0 = time.perf_counter()
+        sol = solve(prepared, cfg)
+        t_solve = time.perf_counter() - t0
+        return _measure(scene, sol, quality, convolution, ref, mask, threads, t_solve)
+    finally:
+        prepared.close()
+
+
+def _measure(scene, sol, quality, convolution, ref, mask, threads, t_solve) -> dict:
+    from ..bake.atlas import build_atlas
+    from ..bake.lightmap import auto_density, bake_lightmap
+
     t1 = time.perf_counter()
     density = auto_density(scene, mask, side=int(round(1024 * math.sqrt(quality_factor(quality)))))
     atlas = build_atlas(scene, density, 4096, 2, threads, mask)
@@ -107,7 +119,7 @@ def run_sweep(scene_path: str | Path, qualities=DEFAULT_QUALITIES, *, methods=("
         rows = []
         for q in qualities:
             for method in methods:
-                row = _run(scene, prepared, q, method == "convolution", ref, mask, threads)
+                row = _run(scene, q, method == "convolution", ref, mask, threads)
                 rows.append(row)
                 progress(f"{q:>8s} {method:12s} {row['seconds']:7.2f} s  penumbra {row['penumbra']:.4f}  "
                          f"rel RMSE {row['rel_rmse']:.4f}")

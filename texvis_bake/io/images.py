@@ -21,6 +21,8 @@ def _write(path: Path, pixels: np.ndarray, fmt, attrs: dict, overwrite: bool) ->
     h, w, ch = pixels.shape
     with atomic_path(path, overwrite) as tmp:
         spec = oiio.ImageSpec(w, h, ch, fmt)
+        # No DateTime stamp (OpenImageIO adds one unless told): the same bake gives the same bytes.
+        spec.attribute("DateTime", "")
         for k, v in attrs.items():
             spec.attribute(k, v)
         out = oiio.ImageOutput.create(str(tmp))

@@ -115,6 +115,8 @@ class Refiner:
         self.thr = thr
         self.stats = RefineStats()
         self.progress = None
+        self.budget = None          # limits.Budget, checked per batch
+        self.links_before = 0       # links kept from earlier passes (for the memory prediction)
         self.decider = decider
         self.plans: list = []
 
@@ -190,18 +192,27 @@ class Refiner:
         be concatenated once by the caller."""
         stack = [(recv, emit, hint)]
         out: list[Links] = []
+        n_acc = 0
+        pending = sum(len(x[0]) for x in stack)
         while stack:
             r, e, hv = stack.pop()
+            pending -= len(r)
             if len(r) > BATCH:
                 for s in range(0, len(r), BATCH):
                     stack.append((r[s:s + BATCH], e[s:s + BATCH], hv[s:s + BATCH]))
+                pending += len(r)
                 continue
             acc, (cr, ce, ch) = self._step(r, e, hv)
             out.append(acc)
+            n_acc += len(acc)
             if len(cr):
                 stack.append((cr, ce, ch))
+                pending += len(cr)
+            if self.budget is not None:
+                # Accepted links and pairs still to refine both hold memory.
+                self.budget.check("refining links", self.links_before + n_acc + pending, self.h.nodes.n)
             if self.progress is not None:
-                self.progress(self.stats.evaluated, sum(len(x) for x in out))
+                self.progress(self.stats.evaluated, n_acc)
         return out
 
     def _step(self, r, e, hint):

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..config import SolverConfig, quality_factor, quality_level
+from ..limits import Budget
 from ..prepare import Prepared
 from ..prepare.directions import DIRS
 from ..prepare.hierarchy import CLUSTER
@@ -115,7 +116,7 @@ class _State:
 
 
 def _iterate(state: _State, links: Links, dirl: Directional, tol_abs: float, max_iter: int,
-             textures: ConvTextures | None = None) -> tuple[int, float]:
+             textures: ConvTextures | None = None, budget: Budget | None = None) -> tuple[int, float]:
     nd = state.h.nodes
     n = nd.n
     order = np.argsort(nd.depth[:n], kind="stable").astype(np.int64)
@@ -143,12 +144,17 @@ def _iterate(state: _State, links: Links, dirl: Directional, tol_abs: float, max
         it += 1
         if change <= tol_abs:
             break
+        if budget is not None:
+            budget.check("solving", len(links), n)
     return it, float(change)
 
 
-def solve(prepared: Prepared, cfg: SolverConfig, progress=None) -> Solution:
-    """Run the solver; ``progress(message)`` is called now and then for long bakes."""
+def solve(prepared: Prepared, cfg: SolverConfig, progress=None, budget: Budget | None = None) -> Solution:
+    """Run the solver; ``progress(message)`` is called now and then for long bakes; ``budget``
+    (default: from ``cfg.time_limit`` / ``cfg.max_memory``, starting now) is checked throughout
+    and raises LimitError when crossed."""
     t_start = time.perf_counter()
+    budget = budget or Budget(cfg.time_limit, cfg.max_memory)
     h = prepared.hierarchy
     params = resolve_parameters(prepared, cfg)
     dirl = prepared.directional
@@ -161,6 +167,7 @@ def solve(prepared: Prepared, cfg: SolverConfig, progress=None) -> Solution:
                                               params.area_min_m2))
     textures = ConvTextures()
     refiner = Refiner(h, prepared.rays, dirl, thr, decider)
+    refiner.budget = budget
     stats = SolveStats()
     state = _State(prepared)
     links = Links()
@@ -175,6 +182,7 @@ def solve(prepared: Prepared, cfg: SolverConfig, progress=None) -> Solution:
     for p in range(cfg.refine_passes):
         t0 = time.perf_counter()
         refiner.set_radiosity(state.b, state.b_max, state.b_min)
+        refiner.links_before = len(links)
         if progress:
             refiner.progress = lambda ev, acc, p=p: progress(
                 f"pass {p + 1}: refining, {ev:,} pairs evaluated, {len(links) + acc:,} links")
@@ -193,13 +201,14 @@ def solve(prepared: Prepared, cfg: SolverConfig, progress=None) -> Solution:
             textures.rebuild_leaves(h, dirl)
         stats.seconds_convolution += time.perf_counter() - t0
         t0 = time.perf_counter()
+        budget.check(f"solving (pass {p + 1})", len(links), h.nodes.n)
         if progress:
             progress(f"pass {p + 1}: solving {len(links):,} links on {h.nodes.n:,} nodes")
         # Intermediate passes only steer the next refinement, which a 10x looser tolerance does
         # as well; the last pass (or the one after which nothing needs refining) converges fully.
         last = p + 1 == cfg.refine_passes
         its, change = _iterate(state, links, dirl, tol_abs if last else 10 * tol_abs, cfg.max_iterations,
-                              textures)
+                              textures, budget)
         stats.iterations.append(its)
         stats.seconds_iterate += time.perf_counter() - t0
         stats.passes = p + 1
@@ -214,7 +223,7 @@ def solve(prepared: Prepared, cfg: SolverConfig, progress=None) -> Solution:
         grown = (links.vis != VIS_DEFERRED) & (err > thr.eps_max) & can
         redo = relit | grown
         if not np.any(redo):
-            its, change = _iterate(state, links, dirl, tol_abs, cfg.max_iterations, textures)
+            its, change = _iterate(state, links, dirl, tol_abs, cfg.max_iterations, textures, budget)
             stats.iterations.append(its)
             break
         fr, fe = links.recv[redo], links.emit[redo]
