@@ -16,6 +16,9 @@ import numpy as np
 
 from .errors import ReadError
 
+MAX_COORDINATE_M = 1e9          # beyond the solar system's scale: a corrupt or misscaled file
+MAX_EXITANCE_W_M2 = 1e15        # far above any physical emitter (the sun: 6.3e7 W/m^2)
+
 
 @dataclass
 class DirectionalLights:
@@ -197,6 +200,9 @@ class SceneBuilder:
             raise ReadError(self.source, "material has non-finite colour values", name)
         if np.any(m < 0):
             raise ReadError(self.source, f"negative emission {tuple(m)}", name)
+        if np.any(m > MAX_EXITANCE_W_M2):
+            raise ReadError(self.source, f"emission {float(m.max()):.3g} W/m^2 beyond {MAX_EXITANCE_W_M2:g} "
+                            "(the sun's surface emits 6.3e7)", name)
         self._material_index[name] = len(self.material_names)
         self.material_names.append(name)
         self._material_rho.append(np.clip(rho, 0.0, 1.0))
@@ -226,6 +232,9 @@ class SceneBuilder:
         triangles = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
         if not np.all(np.isfinite(positions)):
             raise ReadError(self.source, "non-finite (NaN or infinite) vertex coordinates", name)
+        if len(positions) and np.abs(positions).max() > MAX_COORDINATE_M:
+            raise ReadError(self.source, f"vertex coordinates beyond {MAX_COORDINATE_M:g} m "
+                            f"(largest {np.abs(positions).max():.3g} m): not a plausible scene scale", name)
         if len(triangles) and (triangles.min() < 0 or triangles.max() >= len(positions)):
             raise ReadError(self.source, f"face vertex index out of range (mesh has "
                             f"{len(positions)} points, index {int(triangles.max())})", name)

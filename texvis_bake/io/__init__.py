@@ -53,7 +53,27 @@ def read_scene(path: str | Path, options: LoadOptions | None = None) -> Scene:
     fmt = _format(path, "reader", ReadError)
     if not path.is_file():
         raise ReadError(path, "file not found")
-    return fmt.reader(path, options or LoadOptions())
+    try:
+        return fmt.reader(path, options or LoadOptions())
+    except ReadError:
+        raise
+    except MALFORMED as exc:
+        # Readers name the element where they can; this is the net for values of the wrong type
+        # or shape that slipped through (a fuzzed file), so no traceback ever reaches the user.
+        raise ReadError(path, f"malformed content ({describe_exception(exc)})") from None
+
+
+MALFORMED = (TypeError, ValueError, KeyError, IndexError, AttributeError, OverflowError, ZeroDivisionError,
+             UnicodeDecodeError, RecursionError)
+
+
+def describe_exception(exc: BaseException) -> str:
+    try:
+        lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
+        text = lines[0][:200] if lines else ""
+    except Exception:
+        text = ""
+    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
 
 
 def writer_for(path: str | Path) -> Callable[..., Any]:

@@ -21,7 +21,7 @@ from .. import radiometry
 from ..config import LoadOptions
 from ..errors import ReadError
 from ..scene import Scene, SceneBuilder
-from . import light_shapes, register
+from . import MALFORMED, describe_exception, light_shapes, register
 from .textures import texture_mean_rgb
 
 _COMPONENT = {5120: np.int8, 5121: np.uint8, 5122: np.int16, 5123: np.uint16, 5125: np.uint32,
@@ -245,16 +245,13 @@ class _GltfReader:
                 if ni < 0 or ni >= len(g.nodes):
                     raise ReadError(self.path, f"node {ni} does not exist")
                 node = g.nodes[ni]
-                world = parent @ self._local(node)
-                if not np.all(np.isfinite(world)):
-                    raise ReadError(self.path, "non-finite node transform", self._node_name(ni))
-                if node.mesh is not None:
-                    self._mesh(node.mesh, world, self._node_name(ni))
-                if node.camera is not None:
-                    self._camera(int(node.camera), world, self._node_name(ni))
-                light = (node.extensions or {}).get("KHR_lights_punctual")
-                if light is not None:
-                    self._light(int(light.get("light", -1)), world, self._node_name(ni))
+                try:
+                    world = self._node(node, ni, parent)
+                except ReadError:
+                    raise
+                except MALFORMED as exc:
+                    raise ReadError(self.path, f"invalid value ({describe_exception(exc)})",
+                                    self._node_name(ni)) from None
                 for c in reversed(node.children or []):
                     if int(c) in chain:
                         raise ReadError(self.path, "node hierarchy has a cycle", self._node_name(ni))
@@ -267,6 +264,20 @@ class _GltfReader:
         if scene.n_triangles == 0:
             raise ReadError(self.path, "the file holds no triangles to bake")
         return scene
+
+    def _node(self, node, ni: int, parent: np.ndarray) -> np.ndarray:
+        """Read one node's mesh, camera and light; returns its world matrix."""
+        world = parent @ self._local(node)
+        if not np.all(np.isfinite(world)):
+            raise ReadError(self.path, "non-finite node transform", self._node_name(ni))
+        if node.mesh is not None:
+            self._mesh(int(node.mesh), world, self._node_name(ni))
+        if node.camera is not None:
+            self._camera(int(node.camera), world, self._node_name(ni))
+        light = (node.extensions or {}).get("KHR_lights_punctual")
+        if light is not None:
+            self._light(int(light.get("light", -1)), world, self._node_name(ni))
+        return world
 
     def _camera(self, ci: int, world: np.ndarray, name: str) -> None:
         from ..scene import Camera

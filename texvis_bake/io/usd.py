@@ -19,7 +19,7 @@ from .. import radiometry
 from ..config import LoadOptions
 from ..errors import ReadError
 from ..scene import Scene, SceneBuilder
-from . import light_shapes, register
+from . import MALFORMED, describe_exception, light_shapes, register
 from .polygons import fan_triangulate
 from .textures import texture_mean_rgb
 
@@ -36,8 +36,12 @@ def open_stage(path: Path):
     _, _, Tf, Usd, _, _, _ = _pxr()
     try:
         stage = Usd.Stage.Open(str(path), Usd.Stage.LoadAll)
-    except Tf.ErrorException as exc:
-        first = next((ln.strip() for ln in str(exc).splitlines() if ln.strip()), "unknown error")
+    except Exception as exc:  # Tf.ErrorException, or decode errors of its message
+        try:
+            text = str(exc)
+        except Exception:     # the message itself may hold undecodable bytes of the file
+            text = type(exc).__name__
+        first = next((ln.strip() for ln in text.splitlines() if ln.strip()), "unknown error")
         raise ReadError(path, f"not a readable USD file ({first[:200]})") from None
     if stage is None:
         raise ReadError(path, "not a readable USD file")
@@ -79,28 +83,15 @@ class _UsdReader:
 
     # ---------------------------------------------------------------- traversal
     def read(self) -> Scene:
-        Usd, UsdGeom, UsdLux = self.Usd, self.UsdGeom, self.UsdLux
+        Usd = self.Usd
         rng = iter(Usd.PrimRange.Stage(self.stage, Usd.TraverseInstanceProxies(Usd.PrimDefaultPredicate)))
         for prim in rng:
-            img = UsdGeom.Imageable(prim)
-            if img:
-                if img.ComputeVisibility(self.time) == UsdGeom.Tokens.invisible:
-                    rng.PruneChildren()
-                    continue
-                if img.ComputePurpose() in (UsdGeom.Tokens.guide, UsdGeom.Tokens.proxy):
-                    rng.PruneChildren()
-                    continue
-            if prim.IsA(UsdGeom.PointInstancer):
-                self._point_instancer(prim)
-                rng.PruneChildren()
-                continue
-            if prim.IsA(UsdLux.BoundableLightBase) or prim.IsA(UsdLux.NonboundableLightBase):
-                self._light(prim)
-                continue
-            if prim.IsA(UsdGeom.Gprim):
-                self._gprim(prim, self._world(prim))
-            elif prim.IsA(UsdGeom.Camera):
-                self._camera(prim)
+            try:
+                self._visit(prim, rng)
+            except ReadError:
+                raise
+            except MALFORMED + (self.Tf.ErrorException,) as exc:
+                raise ReadError(self.path, f"invalid value ({describe_exception(exc)})", str(prim.GetPath())) from None
         if self._subdiv_meshes:
             self.builder.note("<stage>", f"{self._subdiv_meshes} subdivision-surface mesh(es) baked "
                               "as their control cage")
@@ -108,6 +99,28 @@ class _UsdReader:
         if scene.n_triangles == 0 and len(scene.directional) == 0:
             raise ReadError(self.path, "the stage holds no geometry to bake")
         return scene
+
+    def _visit(self, prim, rng) -> None:
+        UsdGeom, UsdLux = self.UsdGeom, self.UsdLux
+        img = UsdGeom.Imageable(prim)
+        if img:
+            if img.ComputeVisibility(self.time) == UsdGeom.Tokens.invisible:
+                rng.PruneChildren()
+                return
+            if img.ComputePurpose() in (UsdGeom.Tokens.guide, UsdGeom.Tokens.proxy):
+                rng.PruneChildren()
+                return
+        if prim.IsA(UsdGeom.PointInstancer):
+            self._point_instancer(prim)
+            rng.PruneChildren()
+            return
+        if prim.IsA(UsdLux.BoundableLightBase) or prim.IsA(UsdLux.NonboundableLightBase):
+            self._light(prim)
+            return
+        if prim.IsA(UsdGeom.Gprim):
+            self._gprim(prim, self._world(prim))
+        elif prim.IsA(UsdGeom.Camera):
+            self._camera(prim)
 
     def _world(self, prim) -> np.ndarray:
         return _matrix(self.xcache.GetLocalToWorldTransform(prim))
@@ -597,9 +610,13 @@ class _UsdReader:
 
 
 def read_usd(path: Path, options: LoadOptions) -> Scene:
+    from pxr import Tf
+
     reader = _UsdReader(Path(path), options)
     try:
         return reader.read()
+    except Tf.ErrorException as exc:
+        raise ReadError(path, f"invalid content ({describe_exception(exc)})") from None
     finally:
         if reader._tmpdir is not None:
             reader._tmpdir.cleanup()
