@@ -41,6 +41,9 @@ class LoadOptions:
     skip_unsupported_lights: bool = param(
         False, "", "Bake without lights the solver cannot honour (e.g. DomeLight) instead of "
         "refusing the scene; each skipped light is listed in the report.")
+    skip_unsupported_prims: bool = param(
+        False, "", "Bake without geometry the solver cannot light (curves, points, volumes, NURBS) "
+        "instead of refusing the scene; each skipped prim is listed in the report.")
     allow_no_lights: bool = param(
         False, "", "Accept a scene without any light or emissive surface (it bakes black).")
     default_reflectance: float = param(

@@ -67,12 +67,23 @@ MALFORMED = (TypeError, ValueError, KeyError, IndexError, AttributeError, Overfl
              UnicodeDecodeError, RecursionError)
 
 
+def tf_message(text: str) -> str:
+    """The message of an OpenUSD error ("Error in 'func' at line N in file F : 'message'")."""
+    import re
+
+    lines = [ln.strip() for ln in text.splitlines() if ln.strip()]
+    first = lines[0] if lines else ""
+    m = re.search(r"at line \d+ in file \S+ : (.*)$", first)
+    return (m.group(1).strip("'\" ") if m else first)[:200]
+
+
 def describe_exception(exc: BaseException) -> str:
     try:
-        lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
-        text = lines[0][:200] if lines else ""
+        text = tf_message(str(exc))
     except Exception:
         text = ""
+    if type(exc).__name__ == "ErrorException":       # pxr's: the message says it all
+        return text or "USD error"
     return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
 
 

@@ -37,12 +37,7 @@ def open_stage(path: Path):
     try:
         stage = Usd.Stage.Open(str(path), Usd.Stage.LoadAll)
     except Exception as exc:  # Tf.ErrorException, or decode errors of its message
-        try:
-            text = str(exc)
-        except Exception:     # the message itself may hold undecodable bytes of the file
-            text = type(exc).__name__
-        first = next((ln.strip() for ln in text.splitlines() if ln.strip()), "unknown error")
-        raise ReadError(path, f"not a readable USD file ({first[:200]})") from None
+        raise ReadError(path, f"not a readable USD file ({describe_exception(exc)})") from None
     if stage is None:
         raise ReadError(path, "not a readable USD file")
     return stage
@@ -285,7 +280,10 @@ class _UsdReader:
             v = np.array([[-w / 2, -ln / 2, 0], [w / 2, -ln / 2, 0], [w / 2, ln / 2, 0], [-w / 2, ln / 2, 0]])
             m = trimesh.Trimesh(v, [[0, 1, 2], [0, 2, 3]], process=False)
         else:
-            self.builder.note(name, f"{prim.GetTypeName()} prims are not baked (no surface to light)")
+            if not self.options.skip_unsupported_prims:
+                raise ReadError(self.path, f"{prim.GetTypeName()} prims are not supported (no surface the "
+                                "solver can light); bake without them with --skip-unsupported-prims", name)
+            self.builder.note(name, f"{prim.GetTypeName()} prim skipped (not supported: no surface to light)")
             return None
         pts = np.asarray(m.vertices, dtype=np.float64)
         if axis == "X":
@@ -504,7 +502,7 @@ class _UsdReader:
             raise ReadError(self.path, "light has non-finite intensity, exposure, colour or diffuse", name)
         if intensity < 0 or np.any(color < 0) or diffuse < 0:
             raise ReadError(self.path, f"negative light intensity/colour/diffuse (intensity "
-                            f"{intensity:g}, color {tuple(color)})", name)
+                            f"{intensity:g}, color ({', '.join(f'{float(c):g}' for c in color)}), diffuse {diffuse:g})", name)
         if exposure > 126:
             raise ReadError(self.path, f"light exposure {exposure:g} is out of range", name)
         temp = None
