@@ -5,6 +5,8 @@ import dataclasses
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from texvis_bake.solve.convolution.mask import Source, make_frame, shadow_mask
 
@@ -333,3 +335,19 @@ def test_sphere_light_is_a_cluster_source(samples_dir, tmp_path):
     mean, _, n = _penumbra_error(scene, sol, n=1500)
     plain, _, _ = _penumbra_error(scene, _solve(scene, no_convolution=True), n=1500)
     assert n > 50 and mean < 0.7 * plain, (mean, plain)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.floats(0.05, 0.4), st.floats(0.02, 0.45), st.floats(0.05, 0.95), st.floats(-0.4, 0.4),
+       st.floats(-0.4, 0.4), st.sampled_from([32, 64, 128]), st.booleans())
+def test_random_masks_are_finite_and_within_0_1(src_half, blk_half, blk_z, bx, by, n, weighted):
+    """Random source sizes, blocker sizes, heights (touching the receiver included) and
+    resolutions: every mask value finite and in [0, 1]."""
+    src = dataclasses.replace(SOURCE, polys=_square(0, 0, src_half, ZS)[None])
+    blocker = _square(bx, by, blk_half, blk_z * ZS)
+    frame = make_frame(src, RECV, 4)
+    mask, _ = shadow_mask(frame, src, RECV, 4, [_tris(blocker)], n, irradiance_weighted=weighted)
+    assert np.all(np.isfinite(mask.v)) and mask.v.min() >= -1e-6 and mask.v.max() <= 1 + 1e-6
+    y = np.random.default_rng(0).uniform(-0.5, 0.5, (200, 3)) * [1, 1, 0]
+    vis = mask.visibility(y)
+    assert np.all(np.isfinite(vis)) and vis.min() >= -1e-6 and vis.max() <= 1 + 1e-6

@@ -102,3 +102,23 @@ def test_point_polygon_finite_and_bounded(vals):
     poly = np.vstack([v[6:9], v[9:12], v[12:15], v[12:15]])
     f = point_polygon(y, n, poly, 3)
     assert np.isfinite(f) and 0.0 <= f <= 1.0
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.lists(st.floats(-1.5, 1.5, allow_nan=False), min_size=6, max_size=6),
+       st.floats(0.05, 1.0), st.floats(0.05, 1.0))
+def test_polygon_form_factors_random_pairs_reciprocal_and_bounded(offset, w, h):
+    """Random pairs of rectangles: F in [0, 1], finite, and A_p F_pq = A_q F_qp."""
+    p = rect(0, 1, 0, 0.5, 0.0)
+    q = rect(0, w, 0, h, 0.0, up=False) + np.array([offset[0], offset[1], 0.2 + abs(offset[2])])
+    # Tilt q about x by a random angle (keeps it a planar convex quad).
+    ang = offset[3] * 0.6
+    rot = np.array([[1, 0, 0], [0, math.cos(ang), -math.sin(ang)], [0, math.sin(ang), math.cos(ang)]])
+    c = q.mean(axis=0)
+    q = (q - c) @ rot.T + c
+    f_pq = polygon_to_polygon(p, 4, q, 4, n=24)
+    f_qp = polygon_to_polygon(q, 4, p, 4, n=24)
+    for f in (f_pq, f_qp):
+        assert np.isfinite(f) and 0.0 <= f <= 1.0 + 1e-9
+    a_p, a_q = 0.5, w * h
+    assert a_p * f_pq == pytest.approx(a_q * f_qp, rel=2e-2, abs=1e-6)

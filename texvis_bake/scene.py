@@ -156,6 +156,22 @@ class Scene:
         return bool(emitting or (len(self.directional) and np.any(self.directional.irradiance_w_m2 > 0)))
 
 
+def _coincident_duplicates(v: np.ndarray, keep: np.ndarray) -> np.ndarray:
+    """(t,) bool: triangles whose three corners (in any order) repeat an earlier kept triangle's,
+    to 1e-9 of the scene's size."""
+    if len(v) < 2:
+        return np.zeros(len(v), bool)
+    scale = max(float(np.abs(v).max()), 1e-30) * 1e-9
+    q = np.ascontiguousarray(np.round(v / scale).astype(np.int64))        # (t,3,3)
+    # Sort each triangle's corners (as xyz records) so windings and rotations compare equal.
+    corners = np.sort(q.view([("x", np.int64), ("y", np.int64), ("z", np.int64)]).reshape(len(v), 3), axis=1)
+    key = corners.view(np.int64).reshape(len(v), 9)
+    _, first = np.unique(key, axis=0, return_index=True)
+    dup = np.ones(len(v), bool)
+    dup[first] = False
+    return dup & keep
+
+
 class SceneBuilder:
     """Accumulates meshes, materials and lights from a loader, then validates them."""
 
@@ -299,7 +315,14 @@ class SceneBuilder:
             keep = area2 > 1e-12 * edge2
             keep &= area2 > 0
             removed = int((~keep).sum())
-            if removed:
+            dup = _coincident_duplicates(v, keep)
+            if dup.any():
+                # Coincident faces (the same triangle twice, either winding) would both absorb the
+                # light that reaches one surface: the first one is kept.
+                keep &= ~dup
+                self.notes.append(f"<scene>: {int(dup.sum())} coincident duplicate triangle(s) removed "
+                                  "(the first of each set is kept)")
+            if not keep.all():
                 triangles, tri_object, tri_material = triangles[keep], tri_object[keep], tri_material[keep]
                 tri_face, tri_double = tri_face[keep], tri_double[keep]
                 uv0 = None if uv0 is None else uv0[keep]
