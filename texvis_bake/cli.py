@@ -104,9 +104,16 @@ def _jobs_from_args(args: argparse.Namespace) -> list[BakeJob]:
     return out
 
 
-def _terminated(signum, frame):
-    # A kill (SIGTERM) unwinds like Ctrl-C, so temporary outputs are removed on the way out.
-    raise KeyboardInterrupt
+def _interrupted(signum, frame):
+    """SIGINT/SIGTERM: the bake stops at its next check (every refinement batch, solver
+    iteration and stage) and unwinds, removing its temporary outputs. Raising here instead
+    could land inside a compiled kernel or numba's compiler, where the exception is lost or
+    mangled; a second signal raises at once."""
+    from .limits import interrupt_requested, request_interrupt
+
+    if interrupt_requested():
+        raise KeyboardInterrupt
+    request_interrupt()
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -116,7 +123,8 @@ def main(argv: list[str] | None = None) -> int:
     import threading
 
     if threading.current_thread() is threading.main_thread():
-        signal.signal(signal.SIGTERM, _terminated)
+        signal.signal(signal.SIGTERM, _interrupted)
+        signal.signal(signal.SIGINT, _interrupted)
     try:
         if args.command == "bake":
             from .pipeline import run_bake
@@ -169,6 +177,14 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("texvis-bake: interrupted", file=sys.stderr)
         return 130
+    except SystemError:
+        # A second signal that lands inside a compiled kernel surfaces as a SystemError.
+        from .limits import interrupt_requested
+
+        if interrupt_requested():
+            print("texvis-bake: interrupted", file=sys.stderr)
+            return 130
+        raise
     return 0
 
 

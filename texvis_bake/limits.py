@@ -10,6 +10,7 @@ before the arrays that would hold them are built.
 from __future__ import annotations
 
 import os
+import threading
 import time
 from dataclasses import dataclass, field
 
@@ -17,6 +18,18 @@ from .errors import LimitError
 
 BYTES_PER_LINK = 320        # link arrays + the refiner's batch temporaries + the gather's copies
 BYTES_PER_ELEMENT = 1200    # hierarchy node arrays (vertices, samples, radiosities, children)
+
+
+_INTERRUPT = threading.Event()
+
+
+def request_interrupt() -> None:
+    """Ask the running bake to stop at its next check (the CLI's SIGINT/SIGTERM handler)."""
+    _INTERRUPT.set()
+
+
+def interrupt_requested() -> bool:
+    return _INTERRUPT.is_set()
 
 
 def physical_memory_mib() -> float | None:
@@ -59,7 +72,10 @@ class Budget:
 
     def check(self, where: str, links: int = 0, elements: int = 0) -> None:
         """Raise LimitError when the time is up or the memory (now, or predicted for ``links``
-        links on ``elements`` elements) is over the limit."""
+        links on ``elements`` elements) is over the limit; KeyboardInterrupt when an interrupt
+        was requested."""
+        if _INTERRUPT.is_set():
+            raise KeyboardInterrupt
         if self.time_limit_s is not None and self.elapsed() > self.time_limit_s:
             raise LimitError(f"time limit of {self.time_limit_s:g} s reached while {where} "
                              f"(after {self.elapsed():.1f} s); raise --time-limit or lower --quality")

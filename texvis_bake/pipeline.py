@@ -101,6 +101,7 @@ def run_bake(job: BakeJob, progress: Progress | None = None) -> BakeResult:
         else:
             baked = build_asset(solution, lm, lightmap_info["png_scale_w_m2"], with_radiosity=job.atlas.unlit)
         times["bake"] = time.perf_counter() - t
+        budget.check("baking the asset")
         t = time.perf_counter()
         progress.update(f"writing {out.name}", force=True)
         if job.atlas.vertex_colors:
