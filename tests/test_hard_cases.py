@@ -213,3 +213,20 @@ def test_result_is_linear_in_emitter_radiance(radiance):
     hot, _, _ = bake_checks(hot_scene, "low")
     a, b = _mean_display(base, base_scene), _mean_display(hot, hot_scene) / radiance
     assert np.abs(b - a).mean() < 0.01 * a.mean() and abs(b.mean() / a.mean() - 1) < 0.01
+
+
+@pytest.mark.xfail(raises=__import__("texvis_bake.errors", fromlist=["LimitError"]).LimitError, strict=True,
+                   reason="known: a lamp panel 0.1 mm under the ceiling makes the refiner split the room's own "
+                          "links pair by pair along the sealed strip (66 M pairs at draft); the limits stop it "
+                          "with a clear error instead of swapping — the refinement itself is not fixed yet")
+def test_flush_mounted_lamp_under_the_ceiling():
+    def add(b, m, s):
+        p, f = _quad([(-0.5, ROOM - 1e-4, -0.5), (-0.5, ROOM - 1e-4, 0.5), (0.5, ROOM - 1e-4, 0.5),
+                      (0.5, ROOM - 1e-4, -0.5)])
+        b.add_mesh("lamp", p * s, f, m["lamp"], is_light=True)
+
+    prepared = prepare(room(add, ceiling_lamp=False))
+    try:
+        solve(prepared, SolverConfig(quality="draft", time_limit=3.0))
+    finally:
+        prepared.close()
