@@ -12,6 +12,13 @@ _TMP_HOME = tempfile.mkdtemp(prefix="texvis-test-home-")
 os.environ["HOME"] = _TMP_HOME
 os.environ["XDG_CACHE_HOME"] = os.path.join(_TMP_HOME, ".cache")
 
+# Property tests draw the same examples every run (a CI failure reproduces); the long fuzz run
+# (TEXVIS_FUZZ_EXAMPLES) draws new ones.
+from hypothesis import settings as _hsettings  # noqa: E402
+
+_hsettings.register_profile("texvis", derandomize=True, database=None)
+_hsettings.load_profile("texvis")
+
 ROOT = Path(__file__).resolve().parents[1]
 SAMPLES = ROOT / "samples"
 

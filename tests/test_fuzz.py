@@ -23,6 +23,8 @@ from texvis_bake.errors import ReadError, TexvisError
 from texvis_bake.io import read_scene
 
 EXAMPLES = int(os.environ.get("TEXVIS_FUZZ_EXAMPLES", "60"))
+# The suite's run is the same 360 cases every time (CI stays reproducible); a long run draws new ones.
+DERANDOMIZE = "TEXVIS_FUZZ_EXAMPLES" not in os.environ
 ABSURD = ["nan", "-nan", "inf", "-inf", "1e308", "-1e308", "0", "-1", "1e-320", "99999999999", "-0"]
 
 
@@ -97,8 +99,8 @@ ops = st.lists(st.tuples(st.integers(0, 4), st.integers(0, 2 ** 31), st.integers
 
 
 @pytest.mark.parametrize("kind", ["usda", "usdc", "obj", "gltf", "glb", "cornell"])
-@settings(max_examples=EXAMPLES, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture,
-                                                                       HealthCheck.too_slow])
+@settings(max_examples=EXAMPLES, deadline=None, derandomize=DERANDOMIZE, database=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 @given(mutation=ops)
 def test_mutated_files_load_or_raise_read_error(seeds, kind, mutation):
     d, data, files = seeds.d, seeds.data, seeds.files
