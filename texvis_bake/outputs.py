@@ -44,3 +44,13 @@ def atomic_path(path: str | Path, overwrite: bool = False):
         with contextlib.suppress(FileNotFoundError):
             tmp.unlink()
         raise
+
+
+def place_file(data: bytes, dest: str | Path, overwrite: bool = False) -> None:
+    """Write ``data`` to ``dest`` atomically; an identical existing file is left as it is (a
+    texture shared by two outputs), a different one needs ``overwrite``."""
+    dest = Path(dest)
+    if dest.is_file() and dest.read_bytes() == data:
+        return
+    with atomic_path(dest, overwrite) as tmp:
+        tmp.write_bytes(data)

@@ -9,6 +9,7 @@ for viewers without lightmap support, the radiosity itself (light baked into the
 """
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -125,3 +126,21 @@ def build_asset(solution, lm: Lightmap, png_scale_w_m2: float, *, with_radiosity
         irradiance_w_m2=lm.irradiance_w_m2, radiosity_w_m2=radiosity_image(scene, lm) if with_radiosity else None,
         display_white_w_m2=float(solution.params.display_white_w_m2), png_scale_w_m2=float(png_scale_w_m2),
         up_axis=scene.up_axis, meters_per_unit=scene.meters_per_unit, cameras=list(scene.cameras))
+
+
+def texture_file_names(asset) -> list[str | None]:
+    """A unique file name per albedo texture (None where a material has none)."""
+    names, seen = [], {}
+    for t in asset.albedo_texture:
+        if t is None:
+            names.append(None)
+            continue
+        key = (t.name, hash(t.data))
+        if key not in seen:
+            base, ext = os.path.splitext(t.name)
+            n, i = t.name, 1
+            while n in seen.values():
+                n, i = f"{base}_{i}{ext}", i + 1
+            seen[key] = n
+        names.append(seen[key])
+    return names

@@ -24,7 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..outputs import atomic_path
+from ..bake.asset import texture_file_names
+from ..outputs import atomic_path, place_file
 from . import register
 from .images import png_bytes
 
@@ -87,8 +88,6 @@ def _mime(name: str) -> str:
 
 def write_gltf(path: Path, asset, *, lightmap_png: Path, overwrite: bool = False, unlit: bool = False, **_) -> None:
     import pygltflib
-
-    from .usd_write import _place_file, texture_file_names
 
     path = Path(path)
     glb = path.suffix.lower() == ".glb"
@@ -199,7 +198,7 @@ def write_gltf(path: Path, asset, *, lightmap_png: Path, overwrite: bool = False
             beside.append((bin_path, data))
             for dest, content in beside:
                 if content:
-                    _place_file(content, None, dest, overwrite)
+                    place_file(content, dest, overwrite)
             gltf.save_json(str(tmp))
 
 

@@ -27,8 +27,9 @@ from pathlib import Path
 
 import numpy as np
 
+from ..bake.asset import texture_file_names
 from ..errors import WriteError
-from ..outputs import atomic_path
+from ..outputs import atomic_path, place_file
 from . import register
 
 
@@ -231,33 +232,6 @@ def _write_mesh(stage, mesh_data, path: str, mats, mpu: float) -> None:
         _bind(subset.GetPrim(), *mats[int(k)])
 
 
-def _place_file(src_bytes: bytes | None, src_path: Path | None, dest: Path, overwrite: bool) -> None:
-    """Write ``dest`` (bytes or a copy of ``src_path``) atomically; an identical file is kept."""
-    data = src_bytes if src_bytes is not None else src_path.read_bytes()
-    if dest.exists() and dest.read_bytes() == data:
-        return
-    with atomic_path(dest, overwrite) as tmp:
-        tmp.write_bytes(data)
-
-
-def texture_file_names(asset) -> list[str | None]:
-    """A unique file name per albedo texture (None where a material has none)."""
-    names, seen = [], {}
-    for t in asset.albedo_texture:
-        if t is None:
-            names.append(None)
-            continue
-        key = (t.name, hash(t.data))
-        if key not in seen:
-            base, ext = os.path.splitext(t.name)
-            n, i = t.name, 1
-            while n in seen.values():
-                n, i = f"{base}_{i}{ext}", i + 1
-            seen[key] = n
-        names.append(seen[key])
-    return names
-
-
 def write_lightmapped(path: Path, asset, *, lightmap_exr: Path, overwrite: bool = False, **_) -> None:
     """The lightmapped USD asset (see the module docstring); ``lightmap_exr`` is already written."""
     path = Path(path)
@@ -282,7 +256,7 @@ def write_lightmapped(path: Path, asset, *, lightmap_exr: Path, overwrite: bool 
                 lm_ref = os.path.relpath(lightmap_exr, path.parent).replace(os.sep, "/")
                 for t, n in zip(asset.albedo_texture, tex_names):
                     if n is not None:
-                        _place_file(t.data, None, path.parent / tex_dir / n, overwrite)
+                        place_file(t.data, path.parent / tex_dir / n, overwrite)
             stage = _new_stage(layer_path, asset.up_axis, asset.meters_per_unit, custom)
             refs = [None if n is None else f"{tex_dir}/{n}" for n in tex_names]
             prim_path = _PrimPaths()

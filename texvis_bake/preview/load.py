@@ -46,7 +46,7 @@ class PreviewScene:
     cameras: list = field(default_factory=list)
 
 
-def _decode(data: bytes, name: str, colorspace: str, source: Path) -> np.ndarray:
+def _decode(data: bytes, name: str, colorspace: str) -> np.ndarray:
     with tempfile.TemporaryDirectory(prefix="texvis-preview-") as d:
         f = Path(d) / (Path(name).name or "image.png")
         f.write_bytes(data)
@@ -57,7 +57,6 @@ def _decode(data: bytes, name: str, colorspace: str, source: Path) -> np.ndarray
     is_8bit = not name.lower().endswith((".exr", ".hdr"))
     if colorspace == "sRGB" or (colorspace == "auto" and is_8bit):
         img = srgb_to_linear(img).astype(np.float32)
-    del source
     return np.ascontiguousarray(img, dtype=np.float32)
 
 
@@ -81,7 +80,7 @@ def _usd_lightmap(path: Path):
         if data is None:
             raise ReadError(path, f"cannot open the lightmap {asset.path}", str(prim.GetPath()))
         raw = bytes(memoryview(data.GetBuffer())[:data.GetSize()])
-        img = _decode(raw, asset.path, "raw", path)
+        img = _decode(raw, asset.path, "raw")
         return img, float(white or 1.0)
     raise ReadError(path, "no texvis lightmap in this USD file (bake it with texvis-bake first)")
 
@@ -107,7 +106,7 @@ def _gltf_lightmap(path: Path, n_materials: int):
     if chosen is None:
         raise ReadError(path, "no MOZ_lightmap or unlit baked texture in this glTF (bake it with texvis-bake first)")
     data, name = texture_bytes(path, chosen[0])
-    return _decode(data, name, "sRGB", path) * np.float32(chosen[1]), unlit, white
+    return _decode(data, name, "sRGB") * np.float32(chosen[1]), unlit, white
 
 
 def load_preview(path: str | Path) -> PreviewScene:
@@ -126,7 +125,7 @@ def load_preview(path: str | Path) -> PreviewScene:
     uv0 = flip(scene.corner_uv0) if scene.corner_uv0 is not None else np.zeros((3 * t, 2), np.float32)
     if scene.corner_uv1 is None:
         raise ReadError(path, "no lightmap UV set (primvars:st1 / TEXCOORD_1)")
-    textures = [None if tex is None else _decode(tex.data, tex.name, tex.colorspace, path)
+    textures = [None if tex is None else _decode(tex.data, tex.name, tex.colorspace)
                 for tex in scene.material_albedo_texture]
     cams = []
     for c in scene.cameras:
