@@ -7,7 +7,10 @@ and depends only on geometry:
    kept in meters (xatlas packs them at a known texel density, which is divided out). They are
    cached on disk under ``$XDG_CACHE_HOME/texvis-bake/charts/`` by a hash of the object's vertex
    positions and triangles, so a re-bake with new lighting does not re-unwrap. Uncached objects
-   are unwrapped together in one xatlas atlas (its worker threads share them).
+   are unwrapped together in one xatlas atlas: one packing instead of one per object. (xatlas
+   runs single-threaded here and holds the GIL; worker processes were measured slower at 70k
+   triangles, and the chart offsets they produce depend on the grouping, which would make the
+   atlas depend on the thread count.)
 2. **Packing**: all charts of all objects go to one xatlas atlas as UV meshes at the requested
    texel density; when they would not fit the maximum size, the density is lowered until they do.
 
@@ -69,10 +72,10 @@ def _key(pos: np.ndarray, tris: np.ndarray) -> str:
 def object_charts(meshes: list[tuple[np.ndarray, np.ndarray]]) -> list[np.ndarray]:
     """Chart coordinates in meters, (t,3,2) float32 per welded mesh, of many meshes at once.
 
-    All meshes go into one xatlas atlas: its own worker threads then share the chart work
-    (meshes are independent; a chart never spans two of them), and one packing replaces one per
-    object — about 8x faster than an atlas per object for thousands of small objects. The
-    packing density is chosen from the total area (about a 2900^2 atlas) and divided out.
+    All meshes go into one xatlas atlas (meshes are independent; a chart never spans two of
+    them): one packing replaces one per object — about 8x faster than an atlas per object for
+    thousands of small objects. The packing density is chosen from the total area (about a
+    2900^2 atlas) and divided out.
     """
     import xatlas
 
@@ -122,7 +125,7 @@ def _all_charts(scene, threads: int) -> tuple[list[np.ndarray], list[np.ndarray]
             missing.append(i)
     for i, c in zip(missing, object_charts([jobs[i] for i in missing])):
         charts[i] = c
-    del threads                   # xatlas runs its own worker threads
+    del threads                   # single process on purpose (see the module docstring)
     for i in missing:
         try:
             root.mkdir(parents=True, exist_ok=True)
