@@ -152,7 +152,12 @@ def _iterate(state: _State, links: Links, dirl: Directional, tol_abs: float, max
 def solve(prepared: Prepared, cfg: SolverConfig, progress=None, budget: Budget | None = None) -> Solution:
     """Run the solver; ``progress(message)`` is called now and then for long bakes; ``budget``
     (default: from ``cfg.time_limit`` / ``cfg.max_memory``, starting now) is checked throughout
-    and raises LimitError when crossed."""
+    and raises LimitError when crossed.
+
+    The solve subdivides ``prepared.hierarchy`` in place: a second solve on the same
+    ``Prepared`` starts from the first one's elements and gives a (slightly) different answer.
+    For reproducible results solve each configuration on a fresh ``prepare(scene)`` (as the
+    pipeline, the sweep and the benchmarks do)."""
     t_start = time.perf_counter()
     budget = budget or Budget(cfg.time_limit, cfg.max_memory)
     h = prepared.hierarchy
