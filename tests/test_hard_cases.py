@@ -193,11 +193,18 @@ def _mean_display(sol, scene):
     return sol.evaluate(tri, bary)
 
 
+@pytest.fixture(scope="module")
+def base_room():
+    """The blocker room at the low quality: the reference of the scale and radiance tests."""
+    scene = room(_blocker_on_floor)
+    sol, _, _ = bake_checks(scene, "low")
+    return scene, sol
+
+
 @pytest.mark.parametrize("scale", [1e-3, 1e4])
-def test_same_scene_scaled_gives_the_same_relative_result(scale):
-    base_scene = room(_blocker_on_floor)
+def test_same_scene_scaled_gives_the_same_relative_result(base_room, scale):
+    base_scene, base = base_room
     big_scene = room(_blocker_on_floor, scale=scale)
-    base, _, _ = bake_checks(base_scene, "low")
     big, _, _ = bake_checks(big_scene, "low")
     a = _mean_display(base, base_scene) / base.params.display_white_w_m2
     b = _mean_display(big, big_scene) / big.params.display_white_w_m2
@@ -206,10 +213,9 @@ def test_same_scene_scaled_gives_the_same_relative_result(scale):
 
 
 @pytest.mark.parametrize("radiance", [1e-4, 1e7])
-def test_result_is_linear_in_emitter_radiance(radiance):
-    base_scene = room(_blocker_on_floor)
+def test_result_is_linear_in_emitter_radiance(base_room, radiance):
+    base_scene, base = base_room
     hot_scene = room(_blocker_on_floor, radiance=radiance)
-    base, _, _ = bake_checks(base_scene, "low")
     hot, _, _ = bake_checks(hot_scene, "low")
     a, b = _mean_display(base, base_scene), _mean_display(hot, hot_scene) / radiance
     assert np.abs(b - a).mean() < 0.01 * a.mean() and abs(b.mean() / a.mean() - 1) < 0.01

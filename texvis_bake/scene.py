@@ -16,6 +16,15 @@ import numpy as np
 
 from .errors import ReadError
 
+# Z-up file axes -> Y-up (glTF, the preview, Mitsuba): -90 degrees about X.
+Y_UP_FROM_Z_UP = np.array([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]])
+
+
+def y_up_rotation(up_axis: str) -> np.ndarray:
+    """(3,3) rotation taking a file's axes to Y up."""
+    return Y_UP_FROM_Z_UP if up_axis == "Z" else np.eye(3)
+
+
 MAX_COORDINATE_M = 1e9          # beyond the solar system's scale: a corrupt or misscaled file
 MAX_EXITANCE_W_M2 = 1e15        # far above any physical emitter (the sun: 6.3e7 W/m^2)
 

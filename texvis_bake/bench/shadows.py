@@ -52,31 +52,15 @@ def conv_link(repeat: int = 30) -> dict:
 
 
 def _penumbra_points(scene, rays, n: int, seed: int = 3):
-    """Surface points (tri, bary) in penumbra and their blocked fraction of direct light."""
+    """Surface points (tri, bary) in penumbra and their blocked fraction of direct light
+    (512 rays per point, :func:`texvis_bake.evaluate.reference.blocked_fraction`)."""
+    from ..evaluate.reference import blocked_fraction
     from ..reference import sample_surface_points
 
     emit = scene.tri_exitance().max(axis=1) > 0
     tri, bary = sample_surface_points(scene, n, seed=seed, tri_mask=~emit)
-    p = np.einsum("ij,ijk->ik", bary, scene.positions[scene.triangles[tri]])
-    nrm = scene.triangle_normals()[tri]
-    lt = np.nonzero(emit)[0]
-    area = scene.triangle_areas()[lt]
-    rng = np.random.default_rng(seed)
-    k = 512
-    pick = lt[np.searchsorted(np.cumsum(area) / area.sum(), rng.random((len(tri), k)))]
-    u = rng.random((len(tri), k, 2))
-    su = np.sqrt(u[..., 0])
-    b = np.stack([1 - su, su * (1 - u[..., 1]), su * u[..., 1]], axis=-1)
-    x = np.einsum("ijk,ijkl->ijl", b, scene.positions[scene.triangles[pick]])
-    d = x - p[:, None, :]
-    r2 = (d * d).sum(-1)
-    ln = scene.triangle_normals()[pick]
-    w = np.maximum((d * nrm[:, None]).sum(-1), 0) * np.maximum(-(d * ln).sum(-1), 0) / r2 ** 2
-    origin = np.repeat(p + 1e-4 * nrm, k, axis=0)
-    blocked = rays.occluded(origin, x.reshape(-1, 3)).reshape(len(tri), k)
-    tot = w.sum(axis=1)
-    frac = np.where(tot > 0, (w * blocked).sum(axis=1) / np.maximum(tot, 1e-300), 0.0)
-    keep = (tot > 0) & (frac > 0.05) & (frac < 0.95)
+    frac = blocked_fraction(scene, rays, tri, bary, k=512, seed=seed)
+    keep = (frac > 0.05) & (frac < 0.95)
     return tri[keep], bary[keep], frac[keep]
 
 

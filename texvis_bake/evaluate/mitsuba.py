@@ -21,9 +21,6 @@ from pathlib import Path
 
 import numpy as np
 
-_Z_UP_TO_Y_UP = np.array([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]])
-
-
 def available() -> str | None:
     """None when Mitsuba can be used, else why not."""
     try:
@@ -48,7 +45,9 @@ def _mitsuba():
 def mitsuba_scene(scene, view, size: tuple[int, int], spp: int, max_depth: int = 64):
     """A Mitsuba scene of ``scene`` (Y up, like the preview) seen by ``view``."""
     mi = _mitsuba()
-    rot = _Z_UP_TO_Y_UP if scene.up_axis == "Z" else np.eye(3)
+    from ..scene import y_up_rotation
+
+    rot = y_up_rotation(scene.up_axis)
     pos_all = scene.positions @ rot.T
     objs = {}
     rho, exitance = scene.material_reflectance, scene.material_exitance
@@ -114,7 +113,7 @@ def compare(scene_path: str | Path, baked_path: str | Path, out_dir: str | Path,
     view = choose_view(asset, camera)
     ours = render(asset, view, size)
     scene = read_scene(scene_path)
-    white = _display_white(baked_path)
+    white = asset.display_white_w_m2
     import time
 
     t0 = time.perf_counter()
@@ -135,16 +134,3 @@ def compare(scene_path: str | Path, baked_path: str | Path, out_dir: str | Path,
             "lit_blocks": int(lit.sum()), "size": list(size), "block": block, "spp": spp,
             "mitsuba_seconds": seconds, "variant": mi.variant(), "camera": view.name,
             "files": [str(out / n) for n in ("mitsuba.png", "preview.png", "difference.png")]}
-
-
-def _display_white(baked_path) -> float:
-    p = Path(baked_path)
-    if p.suffix.lower() in (".gltf", ".glb"):
-        import pygltflib
-
-        g = pygltflib.GLTF2().load(str(p))
-        return float((g.asset.extras or {}).get("texvis:displayWhite_W_m2", 1.0))
-    from pxr import Usd
-
-    stage = Usd.Stage.Open(str(p))          # keep the stage alive while its layer is read
-    return float((stage.GetRootLayer().customLayerData or {}).get("texvis:displayWhite_W_m2", 1.0))

@@ -399,14 +399,20 @@ os.environ.setdefault("PYGLTFLIB_QUIET", "1")
 register((".gltf", ".glb"), "glTF", reader=read_gltf)
 
 
-def texture_bytes(path: str | Path, texture_index: int) -> tuple[bytes, str]:
-    """The encoded image of texture ``texture_index`` of a glTF file, and a file name for it."""
+def gltf_document(path: str | Path):
+    """(the pygltflib document, ``image_bytes(texture_index) -> (bytes, file name)``) of a glTF
+    file, loaded once (for readers of texvis-bake's extensions, such as the preview)."""
     reader = _GltfReader(Path(path), LoadOptions())
-    try:
-        f = reader._image_file(int(texture_index), f"texture {texture_index}")
-        if not f.is_file():
-            raise ReadError(path, f"texture {texture_index}: image file not found: {f}")
-        return f.read_bytes(), f.name
-    finally:
-        if reader._tmpdir is not None:
-            reader._tmpdir.cleanup()
+
+    def image_bytes(texture_index: int) -> tuple[bytes, str]:
+        try:
+            f = reader._image_file(int(texture_index), f"texture {texture_index}")
+            if not f.is_file():
+                raise ReadError(path, f"texture {texture_index}: image file not found: {f}")
+            return f.read_bytes(), f.name
+        finally:
+            if reader._tmpdir is not None:        # embedded images are extracted to a temp dir
+                reader._tmpdir.cleanup()
+                reader._tmpdir = None
+
+    return reader.gltf, image_bytes

@@ -26,11 +26,9 @@ import numpy as np
 
 from ..bake.asset import texture_file_names
 from ..outputs import atomic_path, place_file
+from ..scene import y_up_rotation
 from . import register
 from .images import png_bytes
-
-_Z_UP_TO_Y_UP = np.array([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]])
-
 
 class _Buffer:
     """One binary buffer built view by view (4-byte aligned)."""
@@ -91,7 +89,7 @@ def write_gltf(path: Path, asset, *, lightmap_png: Path, overwrite: bool = False
 
     path = Path(path)
     glb = path.suffix.lower() == ".glb"
-    rot = _Z_UP_TO_Y_UP if asset.up_axis == "Z" else np.eye(3)
+    rot = y_up_rotation(asset.up_axis)
     white = asset.display_white_w_m2
     gltf = pygltflib.GLTF2(asset=pygltflib.Asset(generator="texvis-bake", version="2.0"))
     gltf.asset.extras = {"texvis:source": str(asset.source), "texvis:displayWhite_W_m2": white,

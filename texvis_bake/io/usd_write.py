@@ -19,6 +19,7 @@ The input layer is never opened for writing.
 """
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import shutil
@@ -100,19 +101,15 @@ def _save(stage, layer_path: Path, final: Path, usdz: bool) -> None:
         raise WriteError(final, "could not package USDZ")
 
 
+@contextlib.contextmanager
 def _usd_errors(path: Path):
-    """Context: pxr's exceptions -> WriteError with its first line."""
-    import contextlib
-
-    @contextlib.contextmanager
-    def ctx():
-        try:
-            yield
-        except WriteError:
-            raise
-        except Exception as exc:  # pxr raises Tf.ErrorException and friends
-            raise WriteError(path, f"USD write failed: {str(exc).splitlines()[0][:200]}") from None
-    return ctx()
+    """pxr's exceptions -> WriteError with its first line."""
+    try:
+        yield
+    except WriteError:
+        raise
+    except Exception as exc:  # pxr raises Tf.ErrorException and friends
+        raise WriteError(path, f"USD write failed: {str(exc).splitlines()[0][:200]}") from None
 
 
 # ----------------------------------------------------------------------------------- lightmapped

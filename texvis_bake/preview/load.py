@@ -19,9 +19,7 @@ from ..errors import ReadError
 from ..io import read_scene
 from ..io.images import read_image
 from ..io.textures import srgb_to_linear
-
-_Z_UP_TO_Y_UP = np.array([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]])
-
+from ..scene import y_up_rotation
 
 @dataclass
 class PreviewScene:
@@ -31,7 +29,8 @@ class PreviewScene:
     list of (h,w,3) float32 linear images or None, ``emission`` (m,3) display units, ``unlit``
     (m,) bool (the lightmap holds the final colour); ``lightmap`` (h,w,3) float32 display units
     (irradiance / display white, or the colour itself where unlit); ``tri_double_sided`` (t,)
-    bool (single-sided triangles are culled from behind, as renderers do)."""
+    bool (single-sided triangles are culled from behind, as renderers do);
+    ``display_white_w_m2`` the bake's display white (W/m^2 shown as 1.0)."""
 
     positions: np.ndarray
     uv0: np.ndarray
@@ -42,6 +41,7 @@ class PreviewScene:
     emission: np.ndarray
     unlit: np.ndarray
     lightmap: np.ndarray
+    display_white_w_m2: float = 1.0
     tri_double_sided: np.ndarray | None = None
     cameras: list = field(default_factory=list)
 
@@ -87,11 +87,9 @@ def _usd_lightmap(path: Path):
 
 def _gltf_lightmap(path: Path, n_materials: int):
     """(lightmap display units, unlit flags (m,), display white) of a texvis-bake glTF output."""
-    import pygltflib
+    from ..io.gltf import gltf_document
 
-    from ..io.gltf import texture_bytes
-
-    g = pygltflib.GLTF2().load(str(path))
+    g, image_bytes = gltf_document(path)
     extras = g.asset.extras if isinstance(g.asset.extras, dict) else {}
     white = float(extras.get("texvis:displayWhite_W_m2", 1.0))
     unlit = np.zeros(n_materials, bool)
@@ -105,7 +103,7 @@ def _gltf_lightmap(path: Path, n_materials: int):
             chosen = chosen or (int(ext["MOZ_lightmap"]["index"]), float(ext["MOZ_lightmap"].get("intensity", 1.0)))
     if chosen is None:
         raise ReadError(path, "no MOZ_lightmap or unlit baked texture in this glTF (bake it with texvis-bake first)")
-    data, name = texture_bytes(path, chosen[0])
+    data, name = image_bytes(chosen[0])
     return _decode(data, name, "sRGB") * np.float32(chosen[1]), unlit, white
 
 
@@ -118,7 +116,7 @@ def load_preview(path: str | Path) -> PreviewScene:
     else:
         lm_w_m2, white = _usd_lightmap(path)
         lightmap, unlit = lm_w_m2 / np.float32(white), np.zeros(m, bool)
-    rot = _Z_UP_TO_Y_UP if scene.up_axis == "Z" else np.eye(3)
+    rot = y_up_rotation(scene.up_axis)
     corners = scene.positions[scene.triangles].reshape(-1, 3) @ rot.T
     flip = lambda uv: (np.nan_to_num(uv) * [1.0, -1.0] + [0.0, 1.0]).reshape(-1, 2).astype(np.float32)  # noqa: E731
     t = scene.n_triangles
@@ -135,4 +133,4 @@ def load_preview(path: str | Path) -> PreviewScene:
     return PreviewScene(corners.astype(np.float32), uv0, flip(scene.corner_uv1), scene.tri_material.copy(),
                         scene.material_albedo_factor.astype(np.float32), textures,
                         (scene.material_exitance / white).astype(np.float32), unlit, lightmap,
-                        scene.tri_double_sided.copy(), cams)
+                        float(white), scene.tri_double_sided.copy(), cams)
