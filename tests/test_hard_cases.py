@@ -221,17 +221,48 @@ def test_result_is_linear_in_emitter_radiance(base_room, radiance):
     assert np.abs(b - a).mean() < 0.01 * a.mean() and abs(b.mean() / a.mean() - 1) < 0.01
 
 
-@pytest.mark.xfail(raises=__import__("texvis_bake.errors", fromlist=["LimitError"]).LimitError, strict=True,
-                   reason="known: a lamp panel 0.1 mm under the ceiling makes the refiner split the room's own "
-                          "links pair by pair along the sealed strip (66 M pairs at draft); the limits stop it "
-                          "with a clear error instead of swapping — the refinement itself is not fixed yet")
-def test_flush_mounted_lamp_under_the_ceiling():
+def _lamp_facing_ceiling(gap_m):
     def add(b, m, s):
-        p, f = _quad([(-0.5, ROOM - 1e-4, -0.5), (-0.5, ROOM - 1e-4, 0.5), (0.5, ROOM - 1e-4, 0.5),
-                      (0.5, ROOM - 1e-4, -0.5)])
+        y = ROOM - gap_m
+        p, f = _quad([(-0.5, y, -0.5), (-0.5, y, 0.5), (0.5, y, 0.5), (0.5, y, -0.5)])   # faces up
         b.add_mesh("lamp", p * s, f, m["lamp"], is_light=True)
+    return room(add, ceiling_lamp=False)
 
-    prepared = prepare(room(add, ceiling_lamp=False))
+
+def test_lamp_facing_the_ceiling_close_below_keeps_its_light_in_the_gap():
+    """A lamp panel 1 cm under the ceiling, facing it: its light lands on the ceiling right
+    above it. Found: the form-factor bound of an element pair was the largest point form factor
+    at the receiver's samples and corners, which all see a close emitter edge-on (1e-7 for the
+    4 m ceiling element), so the pair was accepted at the top level and the lamp's power spread
+    evenly over the whole ceiling (above the lamp 0.42 W/m^2, elsewhere 0.44). Now the point
+    form factor below the emitter is part of the bound."""
+    scene = _lamp_facing_ceiling(0.01)
+    prepared = prepare(scene)
+    try:
+        sol = solve(prepared, SolverConfig(quality="draft"))
+        nd = sol.hierarchy.nodes
+        n = nd.n
+        leaf = (nd.n_children[:n] == 0) & (nd.kind[:n] == 0)
+        c, nrm, a = nd.centre[:n][leaf], nd.normal[:n][leaf], nd.area[:n][leaf]
+        b = sol.b[:n][leaf].max(axis=1)
+        ceiling = nrm[:, 1] < -0.5
+        above = ceiling & (np.abs(c[:, 0]) < 0.5) & (np.abs(c[:, 2]) < 0.5)
+        rest = ceiling & ~above
+        mean = lambda m: float((b[m] * a[m]).sum() / a[m].sum())
+        assert mean(above) > 20 * mean(rest), (mean(above), mean(rest))
+    finally:
+        prepared.close()
+
+
+@pytest.mark.xfail(raises=__import__("texvis_bake.errors", fromlist=["LimitError"]).LimitError, strict=True,
+                   reason="known: a lamp panel facing the ceiling 0.1 mm below it. Its light now stays in the gap "
+                          "(see the 1 cm test above), but the solver still lets far too much of it out through the "
+                          "slit (at 1 mm the walls get 0.063 W/m^2 against a Monte Carlo mean of 0.0002 for the "
+                          "whole room), while the display white - estimated by Monte Carlo, from the true, tiny "
+                          "light level - makes eps_max so small that the whole room is refined to area_min "
+                          "(1 mm: 17 s at draft; 0.1 mm: past the limits, which stop it with a clear error)")
+def test_flush_mounted_lamp_under_the_ceiling():
+    prepared = prepare(_lamp_facing_ceiling(1e-4))
     try:
         solve(prepared, SolverConfig(quality="draft", time_limit=3.0))
     finally:

@@ -71,6 +71,19 @@ def _box_distance2(lo_a, hi_a, lo_b, hi_b):
 
 
 @njit(cache=True, inline="always")
+def _inside_convex(p, verts, nv, n):
+    """Point ``p`` (on the polygon's plane) lies inside the convex polygon (normal ``n``)."""
+    for k in range(nv):
+        a = verts[k]
+        b = verts[(k + 1) % nv]
+        ex, ey, ez = b[0] - a[0], b[1] - a[1], b[2] - a[2]
+        px, py, pz = p[0] - a[0], p[1] - a[1], p[2] - a[2]
+        if (ey * pz - ez * py) * n[0] + (ez * px - ex * pz) * n[1] + (ex * py - ey * px) * n[2] < 0.0:
+            return False
+    return True
+
+
+@njit(cache=True, inline="always")
 def _box_plane_max(lo, hi, p, n):
     """Largest signed distance of box (lo, hi) to the plane through p with normal n."""
     d = 0.0
@@ -191,6 +204,24 @@ def geometric_terms(recv, emit, kind, verts, nverts, normal, centre, lo, hi, are
                 for j in range(4):
                     ext += corners[t, k, j] * fk[j]
                 dev = max(dev, abs(v - max(ext, 0.0)))
+            # The point form factor peaks below the emitter: where the emitter's centre and
+            # corners project onto the receiver inside it, it is evaluated too, and where the
+            # samples and corners saw less than a quarter of that peak they missed it and the
+            # peak is the bound (a lamp 1 mm under a 4 m ceiling element lies between all the
+            # samples, which see it edge-on: their maximum, 1e-7, would accept the pair at the
+            # top level and spread the lamp's light over the whole ceiling). A peak within 4x
+            # of the samples leaves the bound - and which side the refiner splits - as it was.
+            peak = 0.0
+            for k in range(nverts[e] + 1):
+                q = centre[e] if k == nverts[e] else 0.999 * verts[e, k] + 0.001 * centre[e]
+                off = _dot(q - centre[r], normal[r])
+                y = q - off * normal[r]
+                if off <= 0.0 or not _inside_convex(y, verts[r], nverts[r], normal[r]):
+                    continue
+                if _dot(y - centre[e], normal[e]) > 0.0:
+                    peak = max(peak, point_polygon(y, normal[r], verts[e], nverts[e]))
+            if peak > 4.0 * mx:
+                mx = peak
             if t == 1:
                 for k in range(4):
                     res = 0.0
