@@ -5,10 +5,10 @@ own closed lamp box; every surface reflects), so besides finite lightmaps and cl
 convolution textures the solution must balance energy: emitted power = power absorbed by the
 elements. Measured at the medium quality (2026-12-13), conv / plain:
 
-    blocker lying on its receiver   1.007 / 0.995     interpenetrating boxes     0.997 / 0.994
-    T-junctions                     0.988 / 0.988     very thin box              1.005 / 0.992
+    blocker lying on its receiver   1.007 / 0.994     interpenetrating boxes     0.997 / 0.994
+    T-junctions                     0.985 / 0.985     very thin box              1.005 / 0.991
     coincident coplanar faces       0.972 / 0.977     emitter touching           0.997 / 0.997
-    degenerate triangles            1.018 / 1.018     emitter edge-on / behind   0.970 / 0.970
+    degenerate triangles            1.018 / 1.017     emitter edge-on / behind   0.970 / 0.970
 
 The issue's 1 % holds for five of the eight; the bound asserted here is 4 % (the rest is the
 hierarchical solver's transfer error at coarse elements, not yet closed). Where single-sided
