@@ -3,17 +3,23 @@
 Each case sits inside a closed room (inward-facing 4 m cube whose ceiling emits, or the case's
 own closed lamp box; every surface reflects), so besides finite lightmaps and clamped
 convolution textures the solution must balance energy: emitted power = power absorbed by the
-elements. Measured at the medium quality (2026-12-13), conv / plain:
+elements (the issue's 1 %). Measured at the medium quality (2026-12-13), conv / plain, with the
+energy normalisation (solve.energy: every patch sends out the fraction of its light that
+ray-traced hemisphere samples say reaches a surface; 1 in a closed room) and, in brackets,
+without it:
 
-    blocker lying on its receiver   1.007 / 0.994     interpenetrating boxes     0.997 / 0.994
-    T-junctions                     0.985 / 0.985     very thin box              1.005 / 0.991
-    coincident coplanar faces       0.972 / 0.977     emitter touching           0.997 / 0.997
-    degenerate triangles            1.018 / 1.017     emitter edge-on / behind   0.970 / 0.970
+    blocker lying on its receiver   0.998 / 0.999  (1.007 / 0.994)
+    T-junctions                     0.999 / 0.999  (0.985 / 0.985)
+    coincident coplanar faces       0.999 / 0.999  (0.972 / 0.979)
+    interpenetrating boxes          0.998 / 0.998  (0.997 / 0.995)
+    degenerate triangles            1.000 / 1.000  (1.018 / 1.013)
+    emitter edge-on / behind        0.999 / 0.999  (0.970 / 0.974)
+    emitter touching                0.995 / 0.995  (0.997 / 0.997)
+    very thin box                   1.000 / 1.000  (1.005 / 0.991)
 
-The issue's 1 % holds for five of the eight; the bound asserted here is 4 % (the rest is the
-hierarchical solver's transfer error at coarse elements, not yet closed). Where single-sided
-backs are exposed (the sidedness and flipped-normal cases) light absorbed at a back is not in
-any element, so only "no energy created" can be checked.
+(green channel; the worst channel of any case is red in the interpenetrating boxes, 0.993).
+Where single-sided backs are exposed (the sidedness and flipped-normal cases) light absorbed at
+a back is not in any element, so only "no energy created" can be checked.
 """
 from __future__ import annotations
 
@@ -151,7 +157,7 @@ CASES = {   # name: (geometry, room options, energy fully accounted for in the e
     "non-manifold and flipped normals": (_non_manifold_flipped, {}, False),
     "single- and double-sided surfaces": (_sidedness, {}, False),
 }
-BALANCE_TOLERANCE = 0.04
+BALANCE_TOLERANCE = 0.01
 
 
 def bake_checks(scene, quality="medium", convolution=True):

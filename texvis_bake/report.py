@@ -63,6 +63,9 @@ def build_report(*, job, scene, prepared, solution, times: dict, output: str) ->
             "seconds_refine": solution.stats.seconds_refine,
             "seconds_iterate": solution.stats.seconds_iterate,
             "refinement": rs,
+            "energy_normalisation": ({"seconds": solution.stats.seconds_normalisation,
+                                      **solution.stats.normalisation}
+                                     if solution.stats.normalisation else "disabled"),
         },
         "effects": _effects(solution),
         "memory": {"peak_rss_mib": peak_memory_mb(),

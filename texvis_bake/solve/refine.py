@@ -59,6 +59,8 @@ class Links:
     shape: np.ndarray = field(default_factory=lambda: np.zeros((0, 4), np.float32))
     bins: np.ndarray = field(default_factory=lambda: np.zeros((0, 4), np.int8))
     bin_w: np.ndarray = field(default_factory=lambda: np.zeros((0, 4), np.float32))
+    # Energy normalisation factor on the transfer (solve.energy.normalise); None: all 1.
+    scale: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.recv)
@@ -68,18 +70,24 @@ class Links:
         parts = [p for p in parts if len(p)]
         if not parts:
             return Links()
-        return Links(*(np.concatenate([getattr(p, n) for p in parts])
-                       for n in ("recv", "emit", "f", "f_dev", "f_hi", "v", "vis", "ew", "shape", "bins",
-                                   "bin_w")))
+        out = Links(*(np.concatenate([getattr(p, n) for p in parts])
+                      for n in ("recv", "emit", "f", "f_dev", "f_hi", "v", "vis", "ew", "shape", "bins",
+                                  "bin_w")))
+        if any(p.scale is not None for p in parts):
+            out.scale = np.concatenate([p.scale if p.scale is not None else np.ones(len(p), np.float32)
+                                        for p in parts])
+        return out
 
     def take(self, mask: np.ndarray) -> "Links":
         return Links(self.recv[mask], self.emit[mask], self.f[mask], self.f_dev[mask],
                      self.f_hi[mask], self.v[mask], self.vis[mask], self.ew[mask], self.shape[mask],
-                     self.bins[mask], self.bin_w[mask])
+                     self.bins[mask], self.bin_w[mask],
+                     None if self.scale is None else self.scale[mask])
 
     def transfer(self) -> np.ndarray:
-        """F * V per link; deferred links carry nothing yet."""
-        return np.where(self.vis == VIS_DEFERRED, 0.0, self.f.astype(np.float64) * self.v)
+        """F * V (times the energy normalisation) per link; deferred links carry nothing yet."""
+        t = np.where(self.vis == VIS_DEFERRED, 0.0, self.f.astype(np.float64) * self.v)
+        return t if self.scale is None else t * self.scale
 
 
 @dataclass

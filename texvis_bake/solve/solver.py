@@ -19,6 +19,7 @@ from ..limits import Budget
 from ..prepare import Prepared
 from ..prepare.directions import DIRS
 from ..prepare.hierarchy import CLUSTER
+from .energy import OPENNESS_RAYS, leaf_openness, normalise
 from .exposure import estimate_display_white
 from .gather import PUSH, gather, push_pull
 from ..prepare.lights import Directional
@@ -78,6 +79,8 @@ class SolveStats:
     seconds_refine: float = 0.0
     seconds_iterate: float = 0.0
     seconds_convolution: float = 0.0
+    seconds_normalisation: float = 0.0
+    normalisation: dict = field(default_factory=dict)
     rays: int = 0
     seconds_total: float = 0.0
 
@@ -149,6 +152,26 @@ def _iterate(state: _State, links: Links, dirl: Directional, tol_abs: float, max
     return it, float(change)
 
 
+def _normalise(prepared: Prepared, links: Links, textures: ConvTextures, target: np.ndarray,
+               radiosity: np.ndarray, seed: int, stats: SolveStats) -> np.ndarray:
+    """Scale ``links`` in place (solve.energy.normalise) to the ray-traced openness of every
+    leaf; openness is traced once per leaf (``target`` (n,), NaN where not yet traced, grows
+    with the hierarchy). Returns the updated target."""
+    nd = prepared.hierarchy.nodes
+    n = nd.n
+    target = np.concatenate([target, np.full(n - len(target), np.nan)])
+    leaf = np.nonzero((nd.n_children[:n] == 0) & (nd.kind[:n] != CLUSTER))[0]
+    new = leaf[np.isnan(target[leaf])]
+    target[new] = leaf_openness(prepared, new, seed=seed)
+    links.scale, textures.scale = None, None
+    scale, t_scale, info = normalise(prepared.hierarchy, links, np.nan_to_num(target, nan=1.0),
+                                     textures if len(textures) else None, radiosity)
+    links.scale = scale.astype(np.float32)
+    textures.scale = t_scale if len(textures) else None
+    stats.normalisation = info | {"openness_rays": int(stats.normalisation.get("openness_rays", 0) + OPENNESS_RAYS * len(new))}
+    return target
+
+
 def solve(prepared: Prepared, cfg: SolverConfig, progress=None, budget: Budget | None = None) -> Solution:
     """Run the solver; ``progress(message)`` is called now and then for long bakes; ``budget``
     (default: from ``cfg.time_limit`` / ``cfg.max_memory``, starting now) is checked throughout
@@ -184,6 +207,7 @@ def solve(prepared: Prepared, cfg: SolverConfig, progress=None, budget: Budget |
     fe = np.array([root] + [-1 - j for j in range(len(dirl))], dtype=np.int64)
     fh = np.full(len(fr), VIS_PARTIAL, dtype=np.int8)
     rays_before = prepared.rays.rays_cast
+    target = np.zeros(0)
     for p in range(cfg.refine_passes):
         t0 = time.perf_counter()
         refiner.set_radiosity(state.b, state.b_max, state.b_min)
@@ -205,6 +229,10 @@ def solve(prepared: Prepared, cfg: SolverConfig, progress=None, budget: Budget |
             refiner.plans = []
             textures.rebuild_leaves(h, dirl)
         stats.seconds_convolution += time.perf_counter() - t0
+        if not cfg.no_energy_normalisation:
+            t0 = time.perf_counter()
+            target = _normalise(prepared, links, textures, target, state.b, cfg.seed + p, stats)
+            stats.seconds_normalisation += time.perf_counter() - t0
         t0 = time.perf_counter()
         budget.check(f"solving (pass {p + 1})", len(links), h.nodes.n)
         if progress:

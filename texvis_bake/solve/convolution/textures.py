@@ -94,6 +94,8 @@ class ConvTextures:
     seconds_fft: float = 0.0
     seconds_other: float = 0.0
     ffts: int = 0
+    # Energy normalisation factor of each link's light (solve.energy.normalise); None: all 1.
+    scale: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.links)
@@ -250,7 +252,14 @@ class ConvTextures:
         out[emit >= 0] = b_node[emit[emit >= 0]]
         if np.any(emit < 0):
             out[emit < 0] = dirl.irradiance[-emit[emit < 0] - 1]
+        if self.scale is not None and len(self.scale) == len(out):
+            out *= self.scale[:, None]
         return out
+
+    def link_power(self, h: Hierarchy) -> np.ndarray:
+        """(links,) power (W) each link delivers per W/m^2 of its source, unscaled."""
+        area = h.nodes.area[self.entry_leaf]
+        return np.bincount(self.entry_link, area * self.entry_g, len(self.links))
 
     def leaf_irradiance(self, b_node: np.ndarray, dirl: Directional, n_nodes: int) -> np.ndarray:
         """(n_nodes, 3) mean irradiance each leaf receives through textures."""

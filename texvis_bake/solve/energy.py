@@ -1,0 +1,339 @@
+"""Energy accounting of a link set: where each leaf's light goes (DESIGN.md §5).
+
+Gather and push/pull are linear, so the power a link delivers per unit radiosity of its
+emitter is a fixed number ``P_l`` (W per W/m^2, i.e. m^2): the receiver's *response* (power
+absorbed + reflected by its leaves per unit irradiance at each of its four samples, or per
+direction bin for a cluster) dotted with the link's shape, times F V. Reading the emitter takes
+``A_e / A_E`` of each leaf's radiosity (a split emitter: ``w_c A_e / A_c`` below child c), so
+every leaf e sends the fraction
+
+    out_e = sum over links l from e or an ancestor of e  P_l * share_l(e) / A_e
+
+of its power somewhere. In a closed scene the exact answer is 1 for every leaf; the solver's is
+off by its transfer errors (a coarse link's point-sampled form factor and visibility: single
+leaves range 0.6-1.5 in the hard-case rooms), and ``sum_e A_e B_e (out_e - 1)`` is exactly the
+power it creates (or loses) per bounce.
+
+:func:`normalise` scales the links so that each patch (input polygon) sends what a ray-traced
+estimate says it can (:func:`leaf_openness`: the fraction of its cosine-weighted hemisphere
+that reaches a reflecting surface; 1 in a closed room, less toward an opening or a black
+surface), wherever the two differ by more than the estimate's noise. The links still decide
+*where* the light goes; this only fixes *how much* leaves, so energy balances in closed scenes
+(hard-case rooms: 0.970-1.018 before, 0.993-1.002 after) and transfer errors of coarse links no
+longer create or destroy light (office sample at medium: rel. RMSE 0.110 -> 0.097).
+"""
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange
+
+from ..prepare.directions import DIRS
+from ..prepare.hierarchy import CLUSTER, Hierarchy
+from .gather import PUSH
+
+OPENNESS_RAYS = 16      # per leaf element (4 x 4 stratified)
+SIGNIFICANCE = 2.0      # standard errors of the openness estimate a patch must be off by
+
+
+def receiver_response(h: Hierarchy) -> tuple[np.ndarray, np.ndarray]:
+    """(r (n,4), R (n_cluster_ids,26)): power (W) the leaves below a node take in per W/m^2 of
+    irradiance at each of its samples (element) or in each direction bin (cluster)."""
+    nd = h.nodes
+    n = nd.n
+    r = np.zeros((n, 4))
+    n_cl = len(h.projected)
+    big_r = np.zeros((n_cl, len(DIRS)))
+    leaf = nd.n_children[:n] == 0
+    r[leaf] = nd.area[:n][leaf, None] * nd.sample_w[:n][leaf]
+    depth = nd.depth[:n]
+    kind = nd.kind[:n]
+    split = (nd.n_children[:n] == 4) & (kind != CLUSTER)
+    for d in range(int(depth.max()) - 1, -1, -1):
+        # A split element's children read its field through the push matrices (transposed).
+        pe = np.nonzero(split & (depth == d))[0]
+        if len(pe):
+            kids = nd.first_child[pe][:, None] + np.arange(4)
+            tri = (nd.nverts[pe] == 3).astype(np.int64)
+            r[pe] = np.einsum("pckj,pck->pj", PUSH[tri], r[kids])
+        # A cluster passes its bins on to child clusters; a child patch takes the bins its
+        # normal sees, on all four samples.
+        pc = np.nonzero((kind == CLUSTER) & (depth == d))[0]
+        if len(pc):
+            nc = nd.n_children[pc].astype(np.int64)
+            owner = np.repeat(pc, nc)
+            kid = np.repeat(nd.first_child[pc], nc) + (np.arange(nc.sum()) - np.repeat(np.cumsum(nc) - nc, nc))
+            contrib = np.where((kind[kid] == CLUSTER)[:, None], big_r[np.minimum(kid, n_cl - 1)],
+                               r[kid].sum(axis=1)[:, None] * np.maximum(nd.normal[kid] @ DIRS.T, 0.0))
+            np.add.at(big_r, owner, contrib)
+    return r, big_r
+
+
+def link_power(h: Hierarchy, links, response=None) -> np.ndarray:
+    """(L,) power each link delivers per unit radiosity of its emitter (m^2)."""
+    r, big_r = response if response is not None else receiver_response(h)
+    t = links.transfer()
+    kind = h.nodes.kind[links.recv]
+    out = np.zeros(len(links))
+    el = kind != CLUSTER
+    out[el] = t[el] * (links.shape[el].astype(np.float64) * r[links.recv[el]]).sum(axis=1)
+    cl = ~el
+    if np.any(cl):
+        bins = links.bins[cl].astype(np.int64)
+        w = np.where(bins >= 0, links.bin_w[cl], 0.0)
+        vals = big_r[links.recv[cl][:, None], np.maximum(bins, 0)]
+        out[cl] = t[cl] * (w * vals).sum(axis=1)
+    return out
+
+
+def _per_area(h: Hierarchy, emit: np.ndarray, power: np.ndarray, ew: np.ndarray | None) -> np.ndarray:
+    """(n,) what links (emitters ``emit`` (L,), powers (L,), split-emitter weights ``ew``
+    (L,4) or None: read as the mean) take from each node per unit of its area."""
+    nd = h.nodes
+    n = nd.n
+    area = np.maximum(nd.area[:n], 1e-300)
+    per_area = np.zeros(n)
+    ok = emit >= 0
+    split = np.zeros(len(emit), dtype=bool)
+    if ew is not None:
+        split[ok] = (nd.n_children[emit[ok]] == 4) & (nd.kind[emit[ok]] != CLUSTER)
+    whole = ok & ~split
+    per_area += np.bincount(emit[whole], power[whole] / area[emit[whole]], n)
+    if np.any(split):
+        kids = nd.first_child[emit[split]][:, None] + np.arange(4)
+        w = ew[split].astype(np.float64)
+        per_area += np.bincount(kids.ravel(), (power[split][:, None] * w / area[kids]).ravel(), n)
+    return per_area
+
+
+@njit(cache=True)
+def _add_down(parent, values):
+    """values[i] += values[parent[i]] from the root down (node ids: parents before children)."""
+    for i in range(values.shape[0]):
+        p = parent[i]
+        if p >= 0:
+            values[i] += values[p]
+
+
+@njit(cache=True)
+def _add_up(parent, values):
+    """values[parent[i]] += values[i] from the leaves up."""
+    for i in range(values.shape[0] - 1, -1, -1):
+        p = parent[i]
+        if p >= 0:
+            values[p] += values[i]
+
+
+@njit(cache=True)
+def _coarsest_marked(parent, marked):
+    """(n,) the coarsest marked ancestor (or self) of every node, -1 where none."""
+    out = np.full(parent.shape[0], -1, dtype=np.int64)
+    for i in range(parent.shape[0]):
+        p = parent[i]
+        if p >= 0 and out[p] >= 0:
+            out[i] = out[p]
+        elif marked[i]:
+            out[i] = i
+    return out
+
+
+def _down(h: Hierarchy, per_area: np.ndarray) -> np.ndarray:
+    """(n,) at leaf elements: the sum of ``per_area`` over the leaf and its ancestors; else 0."""
+    nd = h.nodes
+    n = nd.n
+    out = per_area.copy()
+    _add_down(nd.parent[:n], out)
+    out[(nd.n_children[:n] != 0) | (nd.kind[:n] == CLUSTER)] = 0.0
+    return out
+
+
+def leaf_out_fraction(h: Hierarchy, links, textures=None) -> np.ndarray:
+    """(n,) for every leaf element the fraction of its power its links deliver (see module
+    docstring); 0 on other nodes."""
+    per_area = _per_area(h, links.emit, link_power(h, links), links.ew)
+    if textures is not None and len(textures) and len(textures.entry_leaf):
+        t_emit = np.array([lk.emit for lk in textures.links], dtype=np.int64)
+        t_pow = textures.link_power(h)
+        if textures.scale is not None:
+            t_pow = t_pow * textures.scale
+        per_area += _per_area(h, t_emit, t_pow, None)
+    return _down(h, per_area)
+
+
+@njit(cache=True, parallel=True)
+def _hemisphere_rays(verts, nverts, normal, leaves, side, jitter, eps):
+    """Origins and directions (k*side^2, 3) of cosine-distributed rays, stratified side x side
+    in direction, leaving each leaf from jittered points (``jitter`` (k, side^2, 4) in [0,1))."""
+    k = leaves.shape[0]
+    m = side * side
+    origins = np.empty((k * m, 3))
+    dirs = np.empty((k * m, 3))
+    for i in prange(k):
+        e = leaves[i]
+        nx, ny, nz = normal[e, 0], normal[e, 1], normal[e, 2]
+        if abs(nx) < 0.9:
+            ax, ay, az = 1.0, 0.0, 0.0
+        else:
+            ax, ay, az = 0.0, 1.0, 0.0
+        t1x, t1y, t1z = ny * az - nz * ay, nz * ax - nx * az, nx * ay - ny * ax
+        ln = np.sqrt(t1x * t1x + t1y * t1y + t1z * t1z)
+        t1x, t1y, t1z = t1x / ln, t1y / ln, t1z / ln
+        t2x, t2y, t2z = ny * t1z - nz * t1y, nz * t1x - nx * t1z, nx * t1y - ny * t1x
+        v = verts[e]
+        for j in range(m):
+            u1 = (j // side + jitter[i, j, 0]) / side
+            u2 = (j % side + jitter[i, j, 1]) / side
+            r = np.sqrt(u1)
+            c, sn = r * np.cos(2 * np.pi * u2), r * np.sin(2 * np.pi * u2)
+            z = np.sqrt(max(1.0 - u1, 0.0))
+            row = i * m + j
+            dirs[row, 0] = c * t1x + sn * t2x + z * nx
+            dirs[row, 1] = c * t1y + sn * t2y + z * ny
+            dirs[row, 2] = c * t1z + sn * t2z + z * nz
+            a, b = jitter[i, j, 2], jitter[i, j, 3]
+            for d in range(3):
+                if nverts[e] == 3:
+                    sa = np.sqrt(a)
+                    x = (1 - sa) * v[0, d] + sa * (1 - b) * v[1, d] + sa * b * v[2, d]
+                else:
+                    x = ((1 - a) * (1 - b) * v[0, d] + a * (1 - b) * v[1, d] + a * b * v[2, d]
+                         + (1 - a) * b * v[3, d])
+                origins[row, d] = x + eps * normal[e, d]
+    return origins, dirs
+
+
+def leaf_openness(prepared, leaves: np.ndarray, n_rays: int = OPENNESS_RAYS, seed: int = 0) -> np.ndarray:
+    """(k,) for each leaf element the fraction of ``n_rays`` cosine-distributed rays (stratified
+    in direction, from jittered points on the element) that reach the front of a surface that
+    reflects (a back face of a single-sided surface, a black one or the sky: lost)."""
+    h = prepared.hierarchy
+    nd = h.nodes
+    k = len(leaves)
+    if k == 0:
+        return np.zeros(0)
+    side = max(int(round(np.sqrt(n_rays))), 1)
+    jitter = np.random.default_rng(seed).random((k, side * side, 4))
+    n = nd.n
+    origins, dirs = _hemisphere_rays(nd.verts[:n], nd.nverts[:n], nd.normal[:n],
+                                     np.ascontiguousarray(leaves, dtype=np.int64), side, jitter,
+                                     prepared.rays.epsilon_m)
+    prim, _, _, _ = prepared.rays.intersect(origins, dirs)
+    hit = np.nonzero(prim >= 0)[0]
+    reached = np.zeros(len(prim), dtype=bool)
+    if len(hit):
+        pt = h.patches
+        tri = prim[hit]
+        front = (prepared.scene.triangle_normals()[tri] * dirs[hit]).sum(axis=1) < 0
+        patch = np.where(front, pt.tri_front[tri], pt.tri_back[tri])
+        reflects = np.concatenate([pt.reflectance.max(axis=1) > 0, [False]])
+        reached[hit] = reflects[patch]          # patch -1 (no such side) reads the False
+    return reached.reshape(k, side * side).mean(axis=1)
+
+
+def _pull_area_mean(h: Hierarchy, leaf_value: np.ndarray) -> np.ndarray:
+    """(n,) area-weighted mean over the leaves below every node of a leaf value (n,)."""
+    nd = h.nodes
+    n = nd.n
+    area = nd.area[:n]
+    leaf = (nd.n_children[:n] == 0)
+    acc = np.where(leaf, leaf_value * area, 0.0)
+    wsum = np.where(leaf, area, 0.0)
+    _add_up(nd.parent[:n], acc)
+    _add_up(nd.parent[:n], wsum)
+    return np.where(wsum > 0, acc / np.maximum(wsum, 1e-300), 1.0)
+
+
+def normalise(h: Hierarchy, links, target: np.ndarray, textures=None,
+              radiosity: np.ndarray | None = None, n_rays: int = OPENNESS_RAYS, iterations: int = 8,
+              clip: tuple[float, float] = (0.5, 2.0)) -> tuple[np.ndarray, np.ndarray, dict]:
+    """(scale of ``links`` (L,), scale of the convolution links (C,), stats): factors on the
+    transfers so that every group of leaves sends out the ray-traced fraction ``target`` (n,)
+    (given on leaves, ``n_rays`` each; see :func:`leaf_openness`). Leaves weigh by power when
+    ``radiosity`` (n,3) is given, else by area.
+
+    A group is a patch, not a leaf: below a coarse link every leaf sends the same share, so
+    single leaves are off by the link's spatial averaging (which its receiver does not see);
+    matching each leaf distorted the field (measured: Cornell box rel. RMSE 0.069 -> 0.088).
+    Patches below a non-planar cluster that emits a link form one group with it (see below).
+    A group is corrected only by what lies beyond SIGNIFICANCE standard errors of its target.
+    Iterative proportional scaling: each link takes the mean, over the leaves it reads, of its
+    group's goal / out. Standard and convolution links are scaled alike (scaling only one kind
+    moved the whole correction onto the receivers it lights). Factors are clipped to ``clip``."""
+    nd = h.nodes
+    n = nd.n
+    leaf = (nd.n_children[:n] == 0) & (nd.kind[:n] != CLUSTER)
+    has_tex = textures is not None and len(textures) and len(textures.entry_leaf)
+    t_emit = np.array([lk.emit for lk in textures.links], dtype=np.int64) if has_tex else np.zeros(0, np.int64)
+    n_std = len(links)
+    emit = np.concatenate([links.emit, t_emit])
+    scale = np.ones(len(emit))
+    if len(emit) == 0 or not np.any(leaf):
+        return scale[:n_std], scale[n_std:], {"leaves": int(leaf.sum())}
+    power = np.concatenate([link_power(h, links), textures.link_power(h) if has_tex else np.zeros(0)])
+    # Which nodes each link reads, with what weight (summing to 1 per link): the emitter, or a
+    # split element's children through ew; convolution links read their source's mean.
+    ok = emit >= 0
+    split = np.zeros(len(emit), dtype=bool)
+    split[:n_std][ok[:n_std]] = ((nd.n_children[links.emit[ok[:n_std]]] == 4)
+                                 & (nd.kind[links.emit[ok[:n_std]]] != CLUSTER))
+    whole = np.nonzero(ok & ~split)[0]
+    sp = np.nonzero(split)[0]
+    read_link = np.concatenate([whole, np.repeat(sp, 4)])
+    read_node = np.concatenate([emit[whole], (nd.first_child[emit[sp]][:, None] + np.arange(4)).ravel()])
+    read_w = np.concatenate([np.ones(len(whole)), links.ew[sp].astype(np.float64).ravel()])
+    coef = read_w * power[read_link] / np.maximum(nd.area[read_node], 1e-300)
+    reads = np.bincount(read_link, read_w, len(emit)) > 0
+
+    def out_of(sc):
+        return _down(h, np.bincount(read_node, coef * sc[read_link], n))
+
+    ids = np.nonzero(leaf)[0]
+    # Groups: a patch, unless a cluster above it emits a link. A cluster is read as its mean
+    # (each member sends the same share, whichever way it faces: a sphere light's top half sends
+    # as much toward the floor as its bottom), so only the cluster's total can be matched there.
+    marked = np.zeros(n, dtype=bool)
+    marked[emit[ok]] = True
+    marked &= nd.kind[:n] == CLUSTER
+    if h.planar is not None:
+        # A planar cluster's members all face one way: the mean read is their own share.
+        marked[: len(h.planar)] &= ~h.planar
+    top = _coarsest_marked(nd.parent[:n], marked)[ids]
+    group = np.unique(np.where(top >= 0, top, n + nd.patch[ids]), return_inverse=True)[1].reshape(-1)
+    w = nd.area[ids]
+    if radiosity is not None:
+        # Weighted by power (what the energy balance counts), with a floor so that dark leaves
+        # (all of them before the first solve) still count by area.
+        lum = np.maximum(radiosity[ids] @ np.array([0.2126, 0.7152, 0.0722]), 0.0)
+        mean = float(np.average(lum, weights=w)) if w.sum() > 0 else 0.0
+        w = w * (lum + 0.1 * mean + 1e-300)
+    n_groups = int(group.max()) + 1
+    t_group = np.bincount(group, w * target[ids], n_groups)
+    # The target is a Monte Carlo estimate: a patch is only corrected by what lies beyond
+    # SIGNIFICANCE standard errors of it (exact where every ray hit, as in a closed room).
+    t = target[ids]
+    sigma = SIGNIFICANCE * np.sqrt(np.bincount(group, w * w * t * (1 - t) / n_rays, n_groups))
+    o_group = np.bincount(group, w * out_of(scale)[ids], n_groups)
+    before = o_group
+    done = 0
+    for done in range(1, iterations + 1):
+        d = o_group - t_group
+        goal = o_group - np.sign(d) * np.maximum(np.abs(d) - sigma, 0.0)
+        r_group = np.ones(n_groups)
+        np.divide(goal, o_group, out=r_group, where=o_group > 0)
+        if np.abs(r_group - 1).max() < 1e-5:
+            break
+        ratio = np.ones(n)
+        ratio[ids] = r_group[group]
+        node_ratio = _pull_area_mean(h, ratio)
+        factor = np.where(reads, np.bincount(read_link, read_w * node_ratio[read_node], len(emit)), 1.0)
+        scale = np.clip(scale * factor, *clip)
+        o_group = np.bincount(group, w * out_of(scale)[ids], n_groups)
+    stats = {
+        "groups": int(n_groups), "groups_under_cluster_emitters": int(len(np.unique(top[top >= 0]))),
+        "groups_corrected": int((np.abs(before - t_group) > sigma).sum()),
+        "out_minus_target_before": float(np.abs(before - t_group).sum() / w.sum()),
+        "out_minus_target_after": float(np.abs(o_group - t_group).sum() / w.sum()),
+        "target_mean": float(t_group.sum() / w.sum()),
+        "scale_min": float(scale.min()), "scale_max": float(scale.max()),
+        "iterations": done,
+    }
+    return scale[:n_std], scale[n_std:], stats
