@@ -19,7 +19,9 @@ without it:
 
 (green channel; the worst channel of any case is red in the interpenetrating boxes, 0.993).
 Where single-sided backs are exposed (the sidedness and flipped-normal cases) light absorbed at
-a back is not in any element, so only "no energy created" can be checked.
+a back is not in any element: there the elements must not create energy, and absorbed + what
+rays say the leaves send toward backs must balance within 1.5 % (measured: non-manifold and
+flipped 1.013 / 1.007, single- and double-sided 0.992 / 0.998).
 """
 from __future__ import annotations
 
@@ -158,9 +160,14 @@ CASES = {   # name: (geometry, room options, energy fully accounted for in the e
     "single- and double-sided surfaces": (_sidedness, {}, False),
 }
 BALANCE_TOLERANCE = 0.01
+# With exposed single-sided backs the light they absorb is estimated by rays (256 per leaf, a
+# seed of its own): measured 1.0125 / 1.0066 (non-manifold, conv / plain), 0.992 / 0.998 (sides).
+BACKS_TOLERANCE = 0.015
 
 
-def bake_checks(scene, quality="medium", convolution=True):
+def bake_checks(scene, quality="medium", convolution=True, with_backs=False):
+    """Solve and bake ``scene``; returns (solution, absorbed / emitted (3,), lightmap), the
+    balance as (absorbed, absorbed + lost at backs) / emitted when ``with_backs``."""
     prepared = prepare(scene)
     try:
         sol = solve(prepared, SolverConfig(quality=quality, no_convolution=not convolution, tolerance=1e-6))
@@ -176,6 +183,13 @@ def bake_checks(scene, quality="medium", convolution=True):
         assert np.all(np.isfinite(lm.irradiance_w_m2)) and lm.irradiance_w_m2.min() >= 0
         if sol.textures is not None and len(sol.textures):
             assert sol.textures.summary()["texture_size"]["max"] <= N_MAX
+        if with_backs:
+            # Light sent toward a single-sided back (or out of the room) is absorbed there.
+            from texvis_bake.solve.energy import leaf_openness
+
+            reach = leaf_openness(prepared, np.nonzero(leaf)[0], 256, seed=11)
+            lost = (a[:, None] * b * (1 - reach)[:, None]).sum(axis=0)
+            balance = (balance, balance + lost / (e * a[:, None]).sum(axis=0))
         return sol, balance, lm
     finally:
         prepared.close()
@@ -185,11 +199,13 @@ def bake_checks(scene, quality="medium", convolution=True):
 @pytest.mark.parametrize("convolution", [True, False], ids=["conv", "plain"])
 def test_hard_case_is_finite_clamped_and_balances_energy(case, convolution):
     add, kw, accounted = CASES[case]
-    _, balance, _ = bake_checks(room(add, **kw), convolution=convolution)
+    _, balance, _ = bake_checks(room(add, **kw), convolution=convolution, with_backs=not accounted)
     if accounted:
         assert np.all(np.abs(balance - 1) < BALANCE_TOLERANCE), balance
     else:
-        assert np.all(balance < 1.01), balance             # no energy is created
+        in_elements, with_backs = balance
+        assert np.all(in_elements < 1.01), balance          # no energy is created
+        assert np.all(np.abs(with_backs - 1) < BACKS_TOLERANCE), balance
 
 
 def _mean_display(sol, scene):
