@@ -20,8 +20,8 @@ without it:
 (green channel; the worst channel of any case is red in the interpenetrating boxes, 0.993).
 Where single-sided backs are exposed (the sidedness and flipped-normal cases) light absorbed at
 a back is not in any element: there the elements must not create energy, and absorbed + what
-rays say the leaves send toward backs must balance within 1.5 % (measured: non-manifold and
-flipped 1.013 / 1.007, single- and double-sided 0.992 / 0.998).
+rays say the leaves send toward backs must balance within 1 % too (measured: non-manifold and
+flipped 1.009 / 1.008, single- and double-sided 0.997 / 0.998).
 """
 from __future__ import annotations
 
@@ -161,8 +161,8 @@ CASES = {   # name: (geometry, room options, energy fully accounted for in the e
 }
 BALANCE_TOLERANCE = 0.01
 # With exposed single-sided backs the light they absorb is estimated by rays (256 per leaf, a
-# seed of its own): measured 1.0125 / 1.0066 (non-manifold, conv / plain), 0.992 / 0.998 (sides).
-BACKS_TOLERANCE = 0.015
+# seed of its own): measured 1.009 / 1.008 (non-manifold, conv / plain), 0.997 / 0.998 (sides).
+BACKS_TOLERANCE = 0.01
 
 
 def bake_checks(scene, quality="medium", convolution=True, with_backs=False):

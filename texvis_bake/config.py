@@ -113,8 +113,8 @@ class SolverConfig:
     no_energy_normalisation: bool = param(
         False, "", "Keep the links' transfers as estimated instead of scaling them so that each "
         "patch sends out the fraction of its light that ray-traced hemisphere samples (16 per "
-        "leaf element) say reaches a surface, where the two differ by more than the samples' "
-        "noise (closed scenes then balance energy within 1%).")
+        "leaf element, 256 per emitting one) say reaches a surface, where the two differ by "
+        "more than the samples' noise (closed scenes then balance energy within 1%).")
     tolerance: float = param(
         1e-4, "", "Iterations stop when the largest change of any element's radiosity, relative "
         "to display white, is below this.", minimum=0.0)

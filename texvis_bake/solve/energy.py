@@ -31,8 +31,10 @@ from ..prepare.directions import DIRS
 from ..prepare.hierarchy import CLUSTER, Hierarchy
 from .gather import PUSH
 
-OPENNESS_RAYS = 16      # per leaf element (4 x 4 stratified)
+OPENNESS_RAYS = 16      # per leaf element (4 x 4 stratified) ...
+EMITTER_RAYS = 256      # ... and per emitting leaf (16 x 16): emitters carry most of the power
 SIGNIFICANCE = 2.0      # standard errors of the openness estimate a patch must be off by
+CLUSTER_SHARE = 0.02    # share of its light a cluster's own links carry to merge its patches
 
 
 def receiver_response(h: Hierarchy) -> tuple[np.ndarray, np.ndarray]:
@@ -229,6 +231,21 @@ def leaf_openness(prepared, leaves: np.ndarray, n_rays: int = OPENNESS_RAYS, see
     return reached.reshape(k, side * side).mean(axis=1)
 
 
+def trace_targets(prepared, leaves: np.ndarray, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """(openness (k,), rays used (k,)) of leaf elements: EMITTER_RAYS for emitting leaves (their
+    light is most of what the balance counts, so their estimate must be the tightest),
+    OPENNESS_RAYS for the others."""
+    nd = prepared.hierarchy.nodes
+    leaves = np.asarray(leaves, dtype=np.int64)
+    emits = nd.exitance[leaves].max(axis=1) > 0
+    target = np.zeros(len(leaves))
+    rays = np.where(emits, EMITTER_RAYS, OPENNESS_RAYS)
+    for sel, k, sd in ((emits, EMITTER_RAYS, seed + 7919), (~emits, OPENNESS_RAYS, seed)):
+        if np.any(sel):
+            target[sel] = leaf_openness(prepared, leaves[sel], k, seed=sd)
+    return target, rays
+
+
 def _pull_area_mean(h: Hierarchy, leaf_value: np.ndarray) -> np.ndarray:
     """(n,) area-weighted mean over the leaves below every node of a leaf value (n,)."""
     nd = h.nodes
@@ -243,17 +260,18 @@ def _pull_area_mean(h: Hierarchy, leaf_value: np.ndarray) -> np.ndarray:
 
 
 def normalise(h: Hierarchy, links, target: np.ndarray, textures=None,
-              radiosity: np.ndarray | None = None, n_rays: int = OPENNESS_RAYS, iterations: int = 8,
+              radiosity: np.ndarray | None = None, n_rays=OPENNESS_RAYS, iterations: int = 8,
               clip: tuple[float, float] = (0.5, 2.0)) -> tuple[np.ndarray, np.ndarray, dict]:
     """(scale of ``links`` (L,), scale of the convolution links (C,), stats): factors on the
     transfers so that every group of leaves sends out the ray-traced fraction ``target`` (n,)
-    (given on leaves, ``n_rays`` each; see :func:`leaf_openness`). Leaves weigh by power when
+    (given on leaves, from ``n_rays`` rays each: a number or (n,); see :func:`trace_targets`). Leaves weigh by power when
     ``radiosity`` (n,3) is given, else by area.
 
     A group is a patch, not a leaf: below a coarse link every leaf sends the same share, so
     single leaves are off by the link's spatial averaging (which its receiver does not see);
     matching each leaf distorted the field (measured: Cornell box rel. RMSE 0.069 -> 0.088).
-    Patches below a non-planar cluster that emits a link form one group with it (see below).
+    Patches below a non-planar cluster whose own links carry at least CLUSTER_SHARE of its
+    light form one group with it (see below).
     A group is corrected only by what lies beyond SIGNIFICANCE standard errors of its target.
     Iterative proportional scaling: each link takes the mean, over the leaves it reads, of its
     group's goal / out. Standard and convolution links are scaled alike (scaling only one kind
@@ -290,9 +308,10 @@ def normalise(h: Hierarchy, links, target: np.ndarray, textures=None,
     # Groups: a patch, unless a cluster above it emits a link. A cluster is read as its mean
     # (each member sends the same share, whichever way it faces: a sphere light's top half sends
     # as much toward the floor as its bottom), so only the cluster's total can be matched there.
-    marked = np.zeros(n, dtype=bool)
-    marked[emit[ok]] = True
-    marked &= nd.kind[:n] == CLUSTER
+    # Only clusters whose own links carry a noticeable share of their light count (a room's
+    # cluster sending 0.1 % of it to a small object does not merge the room's patches).
+    own_share = np.bincount(read_node, coef, n)
+    marked = (nd.kind[:n] == CLUSTER) & (own_share >= CLUSTER_SHARE)
     if h.planar is not None:
         # A planar cluster's members all face one way: the mean read is their own share.
         marked[: len(h.planar)] &= ~h.planar
@@ -310,7 +329,8 @@ def normalise(h: Hierarchy, links, target: np.ndarray, textures=None,
     # The target is a Monte Carlo estimate: a patch is only corrected by what lies beyond
     # SIGNIFICANCE standard errors of it (exact where every ray hit, as in a closed room).
     t = target[ids]
-    sigma = SIGNIFICANCE * np.sqrt(np.bincount(group, w * w * t * (1 - t) / n_rays, n_groups))
+    k = np.broadcast_to(np.asarray(n_rays, dtype=np.float64), (n,))[ids]
+    sigma = SIGNIFICANCE * np.sqrt(np.bincount(group, w * w * t * (1 - t) / np.maximum(k, 1.0), n_groups))
     o_group = np.bincount(group, w * out_of(scale)[ids], n_groups)
     before = o_group
     done = 0

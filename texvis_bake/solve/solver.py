@@ -19,7 +19,7 @@ from ..limits import Budget
 from ..prepare import Prepared
 from ..prepare.directions import DIRS
 from ..prepare.hierarchy import CLUSTER
-from .energy import OPENNESS_RAYS, leaf_openness, normalise
+from .energy import normalise, trace_targets
 from .exposure import estimate_display_white
 from .gather import PUSH, gather, push_pull
 from ..prepare.lights import Directional
@@ -153,23 +153,25 @@ def _iterate(state: _State, links: Links, dirl: Directional, tol_abs: float, max
 
 
 def _normalise(prepared: Prepared, links: Links, textures: ConvTextures, target: np.ndarray,
-               radiosity: np.ndarray, seed: int, stats: SolveStats) -> np.ndarray:
+               rays: np.ndarray, radiosity: np.ndarray, seed: int, stats: SolveStats):
     """Scale ``links`` in place (solve.energy.normalise) to the ray-traced openness of every
-    leaf; openness is traced once per leaf (``target`` (n,), NaN where not yet traced, grows
-    with the hierarchy). Returns the updated target."""
+    leaf; openness is traced once per leaf (``target``, ``rays`` (n,): NaN / 0 where not yet
+    traced; they grow with the hierarchy). Returns the updated (target, rays)."""
     nd = prepared.hierarchy.nodes
     n = nd.n
     target = np.concatenate([target, np.full(n - len(target), np.nan)])
+    rays = np.concatenate([rays, np.zeros(n - len(rays))])
     leaf = np.nonzero((nd.n_children[:n] == 0) & (nd.kind[:n] != CLUSTER))[0]
     new = leaf[np.isnan(target[leaf])]
-    target[new] = leaf_openness(prepared, new, seed=seed)
+    target[new], rays[new] = trace_targets(prepared, new, seed=seed)
     links.scale, textures.scale = None, None
     scale, t_scale, info = normalise(prepared.hierarchy, links, np.nan_to_num(target, nan=1.0),
-                                     textures if len(textures) else None, radiosity)
+                                     textures if len(textures) else None, radiosity, n_rays=rays)
     links.scale = scale.astype(np.float32)
     textures.scale = t_scale if len(textures) else None
-    stats.normalisation = info | {"openness_rays": int(stats.normalisation.get("openness_rays", 0) + OPENNESS_RAYS * len(new))}
-    return target
+    stats.normalisation = info | {"openness_rays": int(stats.normalisation.get("openness_rays", 0)
+                                                       + rays[new].sum())}
+    return target, rays
 
 
 def solve(prepared: Prepared, cfg: SolverConfig, progress=None, budget: Budget | None = None) -> Solution:
@@ -207,7 +209,7 @@ def solve(prepared: Prepared, cfg: SolverConfig, progress=None, budget: Budget |
     fe = np.array([root] + [-1 - j for j in range(len(dirl))], dtype=np.int64)
     fh = np.full(len(fr), VIS_PARTIAL, dtype=np.int8)
     rays_before = prepared.rays.rays_cast
-    target = np.zeros(0)
+    target, target_rays = np.zeros(0), np.zeros(0)
     for p in range(cfg.refine_passes):
         t0 = time.perf_counter()
         refiner.set_radiosity(state.b, state.b_max, state.b_min)
@@ -231,7 +233,8 @@ def solve(prepared: Prepared, cfg: SolverConfig, progress=None, budget: Budget |
         stats.seconds_convolution += time.perf_counter() - t0
         if not cfg.no_energy_normalisation:
             t0 = time.perf_counter()
-            target = _normalise(prepared, links, textures, target, state.b, cfg.seed + p, stats)
+            target, target_rays = _normalise(prepared, links, textures, target, target_rays, state.b,
+                                             cfg.seed + p, stats)
             stats.seconds_normalisation += time.perf_counter() - t0
         t0 = time.perf_counter()
         budget.check(f"solving (pass {p + 1})", len(links), h.nodes.n)
