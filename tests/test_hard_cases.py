@@ -8,20 +8,20 @@ energy normalisation (solve.energy: every patch sends out the fraction of its li
 ray-traced hemisphere samples say reaches a surface; 1 in a closed room) and, in brackets,
 without it:
 
-    blocker lying on its receiver   0.998 / 0.999  (1.007 / 0.994)
+    blocker lying on its receiver   1.000 / 0.999  (1.007 / 0.994)
     T-junctions                     0.999 / 0.999  (0.985 / 0.985)
     coincident coplanar faces       0.999 / 0.999  (0.972 / 0.979)
-    interpenetrating boxes          0.998 / 0.998  (0.997 / 0.995)
+    interpenetrating boxes          0.997 / 0.997  (0.997 / 0.995)
     degenerate triangles            1.000 / 1.000  (1.018 / 1.013)
     emitter edge-on / behind        0.999 / 0.999  (0.970 / 0.974)
     emitter touching                0.995 / 0.995  (0.997 / 0.997)
     very thin box                   1.000 / 1.000  (1.005 / 0.991)
 
-(green channel; the worst channel of any case is red in the interpenetrating boxes, 0.993).
+(green channel; the worst channel of any case is red in the interpenetrating boxes, 0.991).
 Where single-sided backs are exposed (the sidedness and flipped-normal cases) light absorbed at
 a back is not in any element: there the elements must not create energy, and absorbed + what
 rays say the leaves send toward backs must balance within 1 % too (measured: non-manifold and
-flipped 1.009 / 1.008, single- and double-sided 0.997 / 0.998).
+flipped 1.008 / 1.007, single- and double-sided 0.991 / 0.998).
 """
 from __future__ import annotations
 
@@ -161,7 +161,7 @@ CASES = {   # name: (geometry, room options, energy fully accounted for in the e
 }
 BALANCE_TOLERANCE = 0.01
 # With exposed single-sided backs the light they absorb is estimated by rays (256 per leaf, a
-# seed of its own): measured 1.009 / 1.008 (non-manifold, conv / plain), 0.997 / 0.998 (sides).
+# seed of its own): measured 1.008 / 1.007 (non-manifold, conv / plain), 0.991 / 0.998 (sides).
 BACKS_TOLERANCE = 0.01
 
 

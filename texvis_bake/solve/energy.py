@@ -19,7 +19,7 @@ estimate says it can (:func:`leaf_openness`: the fraction of its cosine-weighted
 that reaches a reflecting surface; 1 in a closed room, less toward an opening or a black
 surface), wherever the two differ by more than the estimate's noise. The links still decide
 *where* the light goes; this only fixes *how much* leaves, so energy balances in closed scenes
-(hard-case rooms: 0.970-1.018 before, 0.993-1.002 after) and transfer errors of coarse links no
+(hard-case rooms: 0.970-1.018 before, 0.991-1.001 after) and transfer errors of coarse links no
 longer create or destroy light (office sample at medium: rel. RMSE 0.110 -> 0.097).
 """
 from __future__ import annotations

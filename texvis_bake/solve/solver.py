@@ -3,7 +3,9 @@
 Pass 1 refines the links from the root self-link (and root <- each directional light) with the
 emitters' radiosity, then iterates gather/push-pull to ``tolerance`` (all bounces). Each later
 pass re-checks every link with the new radiosities (indirect light now exists), refines those
-whose error bound grew beyond ``eps_max`` and solves again from the previous answer.
+whose error bound grew beyond ``eps_max`` and solves again from the previous answer. Before the
+final solve the links are scaled so that each patch sends out what ray-traced openness says it
+can (:mod:`.energy`).
 """
 from __future__ import annotations
 
@@ -152,26 +154,21 @@ def _iterate(state: _State, links: Links, dirl: Directional, tol_abs: float, max
     return it, float(change)
 
 
-def _normalise(prepared: Prepared, links: Links, textures: ConvTextures, target: np.ndarray,
-               rays: np.ndarray, radiosity: np.ndarray, seed: int, stats: SolveStats):
-    """Scale ``links`` in place (solve.energy.normalise) to the ray-traced openness of every
-    leaf; openness is traced once per leaf (``target``, ``rays`` (n,): NaN / 0 where not yet
-    traced; they grow with the hierarchy). Returns the updated (target, rays)."""
+def _normalise(prepared: Prepared, links: Links, textures: ConvTextures, radiosity: np.ndarray,
+               seed: int, stats: SolveStats) -> None:
+    """Scale ``links`` and ``textures`` in place (solve.energy.normalise) to the ray-traced
+    openness of every leaf element."""
     nd = prepared.hierarchy.nodes
     n = nd.n
-    target = np.concatenate([target, np.full(n - len(target), np.nan)])
-    rays = np.concatenate([rays, np.zeros(n - len(rays))])
     leaf = np.nonzero((nd.n_children[:n] == 0) & (nd.kind[:n] != CLUSTER))[0]
-    new = leaf[np.isnan(target[leaf])]
-    target[new], rays[new] = trace_targets(prepared, new, seed=seed)
+    target, rays = np.ones(n), np.zeros(n)
+    target[leaf], rays[leaf] = trace_targets(prepared, leaf, seed=seed)
     links.scale, textures.scale = None, None
-    scale, t_scale, info = normalise(prepared.hierarchy, links, np.nan_to_num(target, nan=1.0),
+    scale, t_scale, info = normalise(prepared.hierarchy, links, target,
                                      textures if len(textures) else None, radiosity, n_rays=rays)
     links.scale = scale.astype(np.float32)
     textures.scale = t_scale if len(textures) else None
-    stats.normalisation = info | {"openness_rays": int(stats.normalisation.get("openness_rays", 0)
-                                                       + rays[new].sum())}
-    return target, rays
+    stats.normalisation = info | {"openness_rays": int(rays.sum())}
 
 
 def solve(prepared: Prepared, cfg: SolverConfig, progress=None, budget: Budget | None = None) -> Solution:
@@ -209,7 +206,14 @@ def solve(prepared: Prepared, cfg: SolverConfig, progress=None, budget: Budget |
     fe = np.array([root] + [-1 - j for j in range(len(dirl))], dtype=np.int64)
     fh = np.full(len(fr), VIS_PARTIAL, dtype=np.int8)
     rays_before = prepared.rays.rays_cast
-    target, target_rays = np.zeros(0), np.zeros(0)
+
+    def normalise_now():
+        if cfg.no_energy_normalisation:
+            return
+        t0 = time.perf_counter()
+        _normalise(prepared, links, textures, state.b, cfg.seed, stats)
+        stats.seconds_normalisation += time.perf_counter() - t0
+
     for p in range(cfg.refine_passes):
         t0 = time.perf_counter()
         refiner.set_radiosity(state.b, state.b_max, state.b_min)
@@ -231,18 +235,17 @@ def solve(prepared: Prepared, cfg: SolverConfig, progress=None, budget: Budget |
             refiner.plans = []
             textures.rebuild_leaves(h, dirl)
         stats.seconds_convolution += time.perf_counter() - t0
-        if not cfg.no_energy_normalisation:
-            t0 = time.perf_counter()
-            target, target_rays = _normalise(prepared, links, textures, target, target_rays, state.b,
-                                             cfg.seed + p, stats)
-            stats.seconds_normalisation += time.perf_counter() - t0
+        # The energy normalisation is done once, for the final links (earlier passes' radiosities
+        # only steer refinement: normalising every pass gave the same errors at twice the cost).
+        last = p + 1 == cfg.refine_passes
+        if last:
+            normalise_now()
         t0 = time.perf_counter()
         budget.check(f"solving (pass {p + 1})", len(links), h.nodes.n)
         if progress:
             progress(f"pass {p + 1}: solving {len(links):,} links on {h.nodes.n:,} nodes")
         # Intermediate passes only steer the next refinement, which a 10x looser tolerance does
         # as well; the last pass (or the one after which nothing needs refining) converges fully.
-        last = p + 1 == cfg.refine_passes
         its, change = _iterate(state, links, dirl, tol_abs if last else 10 * tol_abs, cfg.max_iterations,
                               textures, budget)
         stats.iterations.append(its)
@@ -259,6 +262,7 @@ def solve(prepared: Prepared, cfg: SolverConfig, progress=None, budget: Budget |
         grown = (links.vis != VIS_DEFERRED) & (err > thr.eps_max) & can
         redo = relit | grown
         if not np.any(redo):
+            normalise_now()
             its, change = _iterate(state, links, dirl, tol_abs, cfg.max_iterations, textures, budget)
             stats.iterations.append(its)
             break
