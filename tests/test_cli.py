@@ -59,6 +59,8 @@ def test_report(baked):
         assert r["times_s"][stage] >= 0
     assert r["hierarchy"]["leaf_elements"] > 0 and r["hierarchy"]["links"]["total"] > 0
     assert r["solve"]["iterations"] > 0 and r["solve"]["residual_relative_to_display_white"] < 1e-3
+    norm = r["solve"]["energy_normalisation"]
+    assert norm["openness_rays"] > 0 and 0.5 <= norm["scale_min"] <= norm["scale_max"] <= 2.0
     assert r["memory"]["peak_rss_mib"] > 0
     assert r["parameters"]["resolved"]["eps_max_w_m2"] > 0
 

@@ -270,7 +270,10 @@ def test_lamp_facing_the_ceiling_close_below_keeps_its_light_in_the_gap():
         ceiling = nrm[:, 1] < -0.5
         above = ceiling & (np.abs(c[:, 0]) < 0.5) & (np.abs(c[:, 2]) < 0.5)
         rest = ceiling & ~above
-        mean = lambda m: float((b[m] * a[m]).sum() / a[m].sum())
+
+        def mean(m):
+            return float((b[m] * a[m]).sum() / a[m].sum())
+
         assert mean(above) > 20 * mean(rest), (mean(above), mean(rest))
     finally:
         prepared.close()

@@ -87,24 +87,29 @@ def link_power(h: Hierarchy, links, response=None) -> np.ndarray:
     return out
 
 
-def _per_area(h: Hierarchy, emit: np.ndarray, power: np.ndarray, ew: np.ndarray | None) -> np.ndarray:
-    """(n,) what links (emitters ``emit`` (L,), powers (L,), split-emitter weights ``ew``
-    (L,4) or None: read as the mean) take from each node per unit of its area."""
+def _reads(h: Hierarchy, emit: np.ndarray, ew: np.ndarray | None):
+    """Which nodes each link reads its emitter's radiosity from, and with what weight (summing to
+    1 per link), as the gather does: (link (m,), node (m,), weight (m,)). An emitter is read as
+    its mean, a split element (when ``ew`` (L,4) is given) as its children weighted by ``ew``;
+    directional links (emit < 0) read nothing."""
     nd = h.nodes
-    n = nd.n
-    area = np.maximum(nd.area[:n], 1e-300)
-    per_area = np.zeros(n)
     ok = emit >= 0
     split = np.zeros(len(emit), dtype=bool)
     if ew is not None:
         split[ok] = (nd.n_children[emit[ok]] == 4) & (nd.kind[emit[ok]] != CLUSTER)
-    whole = ok & ~split
-    per_area += np.bincount(emit[whole], power[whole] / area[emit[whole]], n)
-    if np.any(split):
-        kids = nd.first_child[emit[split]][:, None] + np.arange(4)
-        w = ew[split].astype(np.float64)
-        per_area += np.bincount(kids.ravel(), (power[split][:, None] * w / area[kids]).ravel(), n)
-    return per_area
+    whole = np.nonzero(ok & ~split)[0]
+    sp = np.nonzero(split)[0]
+    link = np.concatenate([whole, np.repeat(sp, 4)])
+    node = np.concatenate([emit[whole], (nd.first_child[emit[sp]][:, None] + np.arange(4)).ravel()])
+    weight = np.concatenate([np.ones(len(whole)), ew[sp].astype(np.float64).ravel() if len(sp) else []])
+    return link, node, weight
+
+
+def _per_area(h: Hierarchy, reads, power: np.ndarray) -> np.ndarray:
+    """(n,) what links of ``power`` (L,) take from each node per unit of its area."""
+    link, node, weight = reads
+    n = h.nodes.n
+    return np.bincount(node, weight * power[link] / np.maximum(h.nodes.area[node], 1e-300), n)
 
 
 @njit(cache=True)
@@ -151,13 +156,13 @@ def _down(h: Hierarchy, per_area: np.ndarray) -> np.ndarray:
 def leaf_out_fraction(h: Hierarchy, links, textures=None) -> np.ndarray:
     """(n,) for every leaf element the fraction of its power its links deliver (see module
     docstring); 0 on other nodes."""
-    per_area = _per_area(h, links.emit, link_power(h, links), links.ew)
+    per_area = _per_area(h, _reads(h, links.emit, links.ew), link_power(h, links))
     if textures is not None and len(textures) and len(textures.entry_leaf):
         t_emit = np.array([lk.emit for lk in textures.links], dtype=np.int64)
         t_pow = textures.link_power(h)
         if textures.scale is not None:
             t_pow = t_pow * textures.scale
-        per_area += _per_area(h, t_emit, t_pow, None)
+        per_area += _per_area(h, _reads(h, t_emit, None), t_pow)
     return _down(h, per_area)
 
 
@@ -287,17 +292,11 @@ def normalise(h: Hierarchy, links, target: np.ndarray, textures=None,
     if len(emit) == 0 or not np.any(leaf):
         return scale[:n_std], scale[n_std:], {"leaves": int(leaf.sum())}
     power = np.concatenate([link_power(h, links), textures.link_power(h) if has_tex else np.zeros(0)])
-    # Which nodes each link reads, with what weight (summing to 1 per link): the emitter, or a
-    # split element's children through ew; convolution links read their source's mean.
-    ok = emit >= 0
-    split = np.zeros(len(emit), dtype=bool)
-    split[:n_std][ok[:n_std]] = ((nd.n_children[links.emit[ok[:n_std]]] == 4)
-                                 & (nd.kind[links.emit[ok[:n_std]]] != CLUSTER))
-    whole = np.nonzero(ok & ~split)[0]
-    sp = np.nonzero(split)[0]
-    read_link = np.concatenate([whole, np.repeat(sp, 4)])
-    read_node = np.concatenate([emit[whole], (nd.first_child[emit[sp]][:, None] + np.arange(4)).ravel()])
-    read_w = np.concatenate([np.ones(len(whole)), links.ew[sp].astype(np.float64).ravel()])
+    # Standard links read as the gather does; convolution links read their source's mean.
+    std_reads, conv_reads = _reads(h, links.emit, links.ew), _reads(h, t_emit, None)
+    read_link = np.concatenate([std_reads[0], conv_reads[0] + n_std])
+    read_node = np.concatenate([std_reads[1], conv_reads[1]])
+    read_w = np.concatenate([std_reads[2], conv_reads[2]])
     coef = read_w * power[read_link] / np.maximum(nd.area[read_node], 1e-300)
     reads = np.bincount(read_link, read_w, len(emit)) > 0
 
