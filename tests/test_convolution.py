@@ -182,6 +182,30 @@ def test_blocker_touching_receiver_stays_finite_and_clamped():
     assert np.all(np.isfinite(sol.evaluate(tri, np.full((len(tri), 3), 1 / 3))))
 
 
+def test_textured_leaf_is_not_smoothed_with_neighbours_lit_by_standard_links():
+    """Where a convolution link lands on a small receiver beside elements lit by standard links
+    from the same light, the textured leaf's smooth part must be its own field: averaging corner
+    values across the boundary added the neighbours' direct light to the texture (this box at
+    e_max 5 mm, six links on 0.25 m^2 receivers: penumbra error 0.187 of white before, 0.034
+    after; one link on the whole floor at the default e_max: 0.025)."""
+    scene = _floor_scene(boxes=[((-0.1, 0.0, -0.2), (0.3, 0.4, 0.2))], light_y=1.0, light_half=0.15)
+    sol = _solve(scene, e_max=0.005, max_sub_blockers=64)
+    tex = sol.textures
+    assert len(tex) >= 2
+    nd = sol.hierarchy.nodes
+    leaves = np.unique(tex.entry_leaf)
+    # The textured leaves' smooth part against their own extrapolated field, at their centres.
+    from texvis_bake.solve.solution import CORNERS
+
+    own = np.einsum("mij,mjc->mic", CORNERS[np.where(nd.nverts[leaves] == 4, 0, 1)], sol.b_samples[leaves])
+    cv = sol.corner_values()[leaves]
+    lit = own.max() + cv.max()
+    assert lit > 0
+    assert np.abs(cv - np.maximum(own, 0)).max() <= 0.05 * lit
+    mean, _, n = _penumbra_error(scene, sol, n=600, samples=256)
+    assert n > 50 and mean < 0.05, mean
+
+
 def test_lower_e_max_gives_more_sub_blockers_and_lower_error():
     # Plates at three heights: one plane for all of them draws every penumbra wrong.
     scene = _floor_scene(plates=[(-0.5, -0.4, 0.18, 0.25), (0.0, 0.45, 0.18, 0.8), (0.5, -0.3, 0.18, 1.35)])

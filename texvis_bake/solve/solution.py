@@ -123,7 +123,12 @@ class Solution:
             group = np.repeat(h.patches.smooth_group[nd.patch[leaves]], 4)
             scale = 1e-6 * (h.diagonal_m or 1.0)
             q = np.round(pos / scale).astype(np.int64)
-            key = np.column_stack([group, q])[valid]
+            # Leaves only share corners with leaves lit by the same convolution links: a textured
+            # leaf's direct light is in its texture, its neighbour's in the smooth field, and
+            # averaging the two fields added the neighbour's direct light to the texture (a
+            # standing box's shadow on 0.25 m^2 receivers: +30 % of the reference there).
+            sig = np.repeat(self._texture_signature()[leaves], 4)
+            key = np.column_stack([group, sig, q])[valid]
             _, inv = np.unique(key, axis=0, return_inverse=True)
             inv = inv.reshape(-1)
             w = np.repeat(nd.area[leaves], 4)[valid]
@@ -146,6 +151,16 @@ class Solution:
             cv[leaves] = flat
         self._corner = cv
         return cv
+
+    def _texture_signature(self) -> np.ndarray:
+        """(n,) int64: the same for leaves lit by the same set of convolution links (0: none)."""
+        n = self.hierarchy.nodes.n
+        sig = np.zeros(n, dtype=np.int64)
+        tex = self.textures
+        if tex is not None and len(tex) and len(tex.entry_leaf):
+            codes = np.random.default_rng(0).integers(1, 2 ** 62, size=len(tex.links), dtype=np.int64)
+            np.bitwise_xor.at(sig, tex.entry_leaf, codes[tex.entry_link])
+        return sig
 
     # ------------------------------------------------------------------ summaries
     def counts(self) -> dict:
