@@ -6,11 +6,10 @@ and depends only on geometry:
 1. **Charts** per object: xatlas cuts and flattens the object's welded mesh; the chart UVs are
    kept in meters (xatlas packs them at a known texel density, which is divided out). They are
    cached on disk under ``$XDG_CACHE_HOME/texvis-bake/charts/`` by a hash of the object's vertex
-   positions and triangles, so a re-bake with new lighting does not re-unwrap. Uncached objects
-   are unwrapped together in one xatlas atlas: one packing instead of one per object. (xatlas
-   runs single-threaded here and holds the GIL; worker processes were measured slower at 70k
-   triangles, and the chart offsets they produce depend on the grouping, which would make the
-   atlas depend on the thread count.)
+   positions and triangles, so a re-bake with new lighting does not re-unwrap. Each uncached
+   object gets its own small xatlas atlas (several meshes in one atlas crash xatlas at random,
+   see :func:`object_charts`). (xatlas runs single-threaded here and holds the GIL; worker
+   processes were measured slower at 70k triangles.)
 2. **Packing**: all charts of all objects go to one xatlas atlas as UV meshes at the requested
    texel density; when they would not fit the maximum size, the density is lowered until they do.
 
@@ -29,7 +28,7 @@ import numpy as np
 from ..cache import cache_root
 from ..errors import BakeError
 
-CHARTS_VERSION = 2           # bump when the chart computation changes (invalidates the cache)
+CHARTS_VERSION = 3           # bump when the chart computation changes (invalidates the cache)
 
 
 @dataclass
@@ -69,33 +68,35 @@ def _key(pos: np.ndarray, tris: np.ndarray) -> str:
     return h.hexdigest()[:32]
 
 
-def object_charts(meshes: list[tuple[np.ndarray, np.ndarray]]) -> list[np.ndarray]:
-    """Chart coordinates in meters, (t,3,2) float32 per welded mesh, of many meshes at once.
+OBJECT_ATLAS_SIDE = 64.0     # texels: the side each object's own chart atlas is scaled to
 
-    All meshes go into one xatlas atlas (meshes are independent; a chart never spans two of
-    them): one packing replaces one per object — about 8x faster than an atlas per object for
-    thousands of small objects. The packing density is chosen from the total area (about a
-    2900^2 atlas) and divided out.
+
+def object_charts(meshes: list[tuple[np.ndarray, np.ndarray]]) -> list[np.ndarray]:
+    """Chart coordinates in meters, (t,3,2) float32 per welded mesh.
+
+    One xatlas atlas per mesh. All meshes in one atlas (one packing instead of one per object)
+    was faster but crashes xatlas 0.0.11 at random: two 12-triangle boxes unwrapped together
+    segfaulted within 150-300 repeats, every hard-case scene within 300, while single meshes
+    ran 3,000 repeats clean (measured 2026-12-13; a bake could die 1 time in a few hundred).
+    Each mesh is scaled so that its charts pack into about ``OBJECT_ATLAS_SIDE``^2 texels: the
+    chart step sees the same numbers at any scene scale and the packing stays small; the
+    density is divided out.
     """
     import xatlas
 
-    if not meshes:
-        return []
-    area = sum(float(0.5 * np.linalg.norm(np.cross(p[t[:, 1]] - p[t[:, 0]], p[t[:, 2]] - p[t[:, 0]]), axis=1).sum())
-               for p, t in meshes)
-    density = math.sqrt(2.0 * 2048.0 ** 2 / max(area, 1e-30))
-    atlas = xatlas.Atlas()
-    for pos, tris in meshes:
-        # Scaled so the chart step sees the same numbers at any scene scale.
-        atlas.add_mesh(np.ascontiguousarray(pos * density, dtype=np.float32), np.ascontiguousarray(tris))
-    pack = xatlas.PackOptions()
-    pack.texels_per_unit = 1.0
-    pack.padding = 1
-    atlas.generate(pack_options=pack)
-    size = np.array([atlas.width, atlas.height], dtype=np.float64)
     out = []
-    for i in range(len(meshes)):
-        vmap, idx, uv = atlas[i]
+    for pos, tris in meshes:
+        area = float(0.5 * np.linalg.norm(np.cross(pos[tris[:, 1]] - pos[tris[:, 0]],
+                                                   pos[tris[:, 2]] - pos[tris[:, 0]]), axis=1).sum())
+        density = math.sqrt(2.0 * OBJECT_ATLAS_SIDE ** 2 / max(area, 1e-30))
+        atlas = xatlas.Atlas()
+        atlas.add_mesh(np.ascontiguousarray(pos * density, dtype=np.float32), np.ascontiguousarray(tris))
+        pack = xatlas.PackOptions()
+        pack.texels_per_unit = 1.0
+        pack.padding = 1
+        atlas.generate(pack_options=pack)
+        size = np.array([atlas.width, atlas.height], dtype=np.float64)
+        vmap, idx, uv = atlas[0]
         # xatlas splits vertices along seams; its index buffer keeps the input triangle order.
         out.append((uv.astype(np.float64) * size / density)[idx].astype(np.float32))
     return out

@@ -70,21 +70,32 @@ def receiver_response(h: Hierarchy) -> tuple[np.ndarray, np.ndarray]:
     return r, big_r
 
 
+@njit(cache=True)
+def _link_power(t, recv, kind, shape, bins, bin_w, r, big_r):
+    out = np.zeros(t.shape[0])
+    for li in range(t.shape[0]):
+        if t[li] == 0.0:
+            continue
+        rv = recv[li]
+        acc = 0.0
+        if kind[rv] == 1:
+            for k in range(4):
+                if bins[li, k] >= 0:
+                    acc += bin_w[li, k] * big_r[rv, bins[li, k]]
+        else:
+            for k in range(4):
+                acc += shape[li, k] * r[rv, k]
+        out[li] = t[li] * acc
+    return out
+
+
 def link_power(h: Hierarchy, links, response=None) -> np.ndarray:
     """(L,) power each link delivers per unit radiosity of its emitter (m^2)."""
     r, big_r = response if response is not None else receiver_response(h)
-    t = links.transfer()
-    kind = h.nodes.kind[links.recv]
-    out = np.zeros(len(links))
-    el = kind != CLUSTER
-    out[el] = t[el] * (links.shape[el].astype(np.float64) * r[links.recv[el]]).sum(axis=1)
-    cl = ~el
-    if np.any(cl):
-        bins = links.bins[cl].astype(np.int64)
-        w = np.where(bins >= 0, links.bin_w[cl], 0.0)
-        vals = big_r[links.recv[cl][:, None], np.maximum(bins, 0)]
-        out[cl] = t[cl] * (w * vals).sum(axis=1)
-    return out
+    n = h.nodes.n
+    return _link_power(links.transfer(), np.ascontiguousarray(links.recv, dtype=np.int64),
+                       h.nodes.kind[:n], links.shape, links.bins, links.bin_w, r,
+                       big_r if len(big_r) else np.zeros((1, len(DIRS))))
 
 
 def _reads(h: Hierarchy, emit: np.ndarray, ew: np.ndarray | None):
@@ -119,15 +130,6 @@ def _add_down(parent, values):
         p = parent[i]
         if p >= 0:
             values[i] += values[p]
-
-
-@njit(cache=True)
-def _add_up(parent, values):
-    """values[parent[i]] += values[i] from the leaves up."""
-    for i in range(values.shape[0] - 1, -1, -1):
-        p = parent[i]
-        if p >= 0:
-            values[p] += values[i]
 
 
 @njit(cache=True)
@@ -251,17 +253,63 @@ def trace_targets(prepared, leaves: np.ndarray, seed: int = 0) -> tuple[np.ndarr
     return target, rays
 
 
-def _pull_area_mean(h: Hierarchy, leaf_value: np.ndarray) -> np.ndarray:
-    """(n,) area-weighted mean over the leaves below every node of a leaf value (n,)."""
-    nd = h.nodes
-    n = nd.n
-    area = nd.area[:n]
-    leaf = (nd.n_children[:n] == 0)
-    acc = np.where(leaf, leaf_value * area, 0.0)
-    wsum = np.where(leaf, area, 0.0)
-    _add_up(nd.parent[:n], acc)
-    _add_up(nd.parent[:n], wsum)
-    return np.where(wsum > 0, acc / np.maximum(wsum, 1e-300), 1.0)
+@njit(cache=True)
+def _proportional_scaling(scale, read_link, read_node, read_w, coef, reads, parent, is_leaf, area,
+                          ids, group, w, t_group, sigma, iterations, lo, hi):
+    """The iterations of :func:`normalise` in place on ``scale`` (numpy's version took 0.65 s
+    of the 16k-polygon room's solve): out per leaf from the scaled links, per group its
+    weighted sum against the goal, each link times the area mean of its group ratio over what
+    it reads. Returns (final group sums, iterations done)."""
+    n = parent.shape[0]
+    n_groups = t_group.shape[0]
+    o_group = np.zeros(n_groups)
+    done = 0
+    for it in range(iterations + 1):
+        out = np.zeros(n)
+        for m in range(read_link.shape[0]):
+            out[read_node[m]] += coef[m] * scale[read_link[m]]
+        for i in range(n):                      # parents precede children
+            if parent[i] >= 0:
+                out[i] += out[parent[i]]
+        o_group[:] = 0.0
+        for j in range(ids.shape[0]):
+            o_group[group[j]] += w[j] * out[ids[j]]
+        if it == iterations:
+            break
+        r_group = np.ones(n_groups)
+        worst = 0.0
+        for g in range(n_groups):
+            d = o_group[g] - t_group[g]
+            excess = abs(d) - sigma[g]
+            if excess > 0.0 and o_group[g] > 0.0:
+                goal = o_group[g] - excess if d > 0 else o_group[g] + excess
+                r_group[g] = goal / o_group[g]
+                worst = max(worst, abs(r_group[g] - 1.0))
+        if worst < 1e-5:
+            break
+        done = it + 1
+        acc = np.zeros(n)
+        wsum = np.zeros(n)
+        for j in range(ids.shape[0]):
+            acc[ids[j]] = r_group[group[j]] * area[ids[j]]
+            wsum[ids[j]] = area[ids[j]]
+        for i in range(n):
+            if is_leaf[i] and wsum[i] == 0.0:
+                acc[i] = area[i]                 # leaves outside any group: ratio 1
+                wsum[i] = area[i]
+        for i in range(n - 1, -1, -1):
+            if parent[i] >= 0:
+                acc[parent[i]] += acc[i]
+                wsum[parent[i]] += wsum[i]
+        factor = np.zeros(scale.shape[0])
+        for m in range(read_link.shape[0]):
+            node = read_node[m]
+            ratio = acc[node] / wsum[node] if wsum[node] > 0.0 else 1.0
+            factor[read_link[m]] += read_w[m] * ratio
+        for li in range(scale.shape[0]):
+            f = factor[li] if reads[li] else 1.0
+            scale[li] = min(max(scale[li] * f, lo), hi)
+    return o_group, done
 
 
 def normalise(h: Hierarchy, links, target: np.ndarray, textures=None,
@@ -330,22 +378,13 @@ def normalise(h: Hierarchy, links, target: np.ndarray, textures=None,
     t = target[ids]
     k = np.broadcast_to(np.asarray(n_rays, dtype=np.float64), (n,))[ids]
     sigma = SIGNIFICANCE * np.sqrt(np.bincount(group, w * w * t * (1 - t) / np.maximum(k, 1.0), n_groups))
-    o_group = np.bincount(group, w * out_of(scale)[ids], n_groups)
-    before = o_group
-    done = 0
-    for done in range(1, iterations + 1):
-        d = o_group - t_group
-        goal = o_group - np.sign(d) * np.maximum(np.abs(d) - sigma, 0.0)
-        r_group = np.ones(n_groups)
-        np.divide(goal, o_group, out=r_group, where=o_group > 0)
-        if np.abs(r_group - 1).max() < 1e-5:
-            break
-        ratio = np.ones(n)
-        ratio[ids] = r_group[group]
-        node_ratio = _pull_area_mean(h, ratio)
-        factor = np.where(reads, np.bincount(read_link, read_w * node_ratio[read_node], len(emit)), 1.0)
-        scale = np.clip(scale * factor, *clip)
-        o_group = np.bincount(group, w * out_of(scale)[ids], n_groups)
+    area = nd.area[:n].astype(np.float64)
+    is_leaf = (nd.n_children[:n] == 0).astype(np.bool_)
+    before = np.bincount(group, w * out_of(scale)[ids], n_groups)
+    o_group, done = _proportional_scaling(
+        scale, read_link, read_node, read_w, coef, reads, nd.parent[:n].astype(np.int64),
+        is_leaf, area, ids.astype(np.int64), group.astype(np.int64), w, t_group, sigma,
+        iterations, float(clip[0]), float(clip[1]))
     stats = {
         "groups": int(n_groups), "groups_under_cluster_emitters": int(len(np.unique(top[top >= 0]))),
         "groups_corrected": int((np.abs(before - t_group) > sigma).sum()),
