@@ -116,11 +116,25 @@ def _reads(h: Hierarchy, emit: np.ndarray, ew: np.ndarray | None):
     return link, node, weight
 
 
-def _per_area(h: Hierarchy, reads, power: np.ndarray) -> np.ndarray:
-    """(n,) what links of ``power`` (L,) take from each node per unit of its area."""
-    link, node, weight = reads
-    n = h.nodes.n
-    return np.bincount(node, weight * power[link] / np.maximum(h.nodes.area[node], 1e-300), n)
+def _all_reads(h: Hierarchy, links, textures=None):
+    """Standard links (as the gather reads them) followed by convolution links (their source's
+    mean), with their current power (scales included): (emit (L+C,), number of standard links,
+    and per read of a node: link, node, coef = weight * power / area of the node)."""
+    t_emit = np.zeros(0, np.int64)
+    t_pow = np.zeros(0)
+    if textures is not None and len(textures) and len(textures.entry_leaf):
+        t_emit = np.array([lk.emit for lk in textures.links], dtype=np.int64)
+        t_pow = textures.link_power(h)
+        if textures.scale is not None:
+            t_pow = t_pow * textures.scale
+    n_std = len(links)
+    std, conv = _reads(h, links.emit, links.ew), _reads(h, t_emit, None)
+    link = np.concatenate([std[0], conv[0] + n_std])
+    node = np.concatenate([std[1], conv[1]])
+    weight = np.concatenate([std[2], conv[2]])
+    power = np.concatenate([link_power(h, links), t_pow])
+    coef = weight * power[link] / np.maximum(h.nodes.area[node], 1e-300)
+    return np.concatenate([links.emit, t_emit]), n_std, link, node, weight, coef
 
 
 @njit(cache=True)
@@ -158,14 +172,8 @@ def _down(h: Hierarchy, per_area: np.ndarray) -> np.ndarray:
 def leaf_out_fraction(h: Hierarchy, links, textures=None) -> np.ndarray:
     """(n,) for every leaf element the fraction of its power its links deliver (see module
     docstring); 0 on other nodes."""
-    per_area = _per_area(h, _reads(h, links.emit, links.ew), link_power(h, links))
-    if textures is not None and len(textures) and len(textures.entry_leaf):
-        t_emit = np.array([lk.emit for lk in textures.links], dtype=np.int64)
-        t_pow = textures.link_power(h)
-        if textures.scale is not None:
-            t_pow = t_pow * textures.scale
-        per_area += _per_area(h, _reads(h, t_emit, None), t_pow)
-    return _down(h, per_area)
+    _, _, _, node, _, coef = _all_reads(h, links, textures)
+    return _down(h, np.bincount(node, coef, h.nodes.n))
 
 
 @njit(cache=True, parallel=True)
@@ -259,10 +267,11 @@ def _proportional_scaling(scale, read_link, read_node, read_w, coef, reads, pare
     """The iterations of :func:`normalise` in place on ``scale`` (numpy's version took 0.65 s
     of the 16k-polygon room's solve): out per leaf from the scaled links, per group its
     weighted sum against the goal, each link times the area mean of its group ratio over what
-    it reads. Returns (final group sums, iterations done)."""
+    it reads. Returns (group sums before, after, iterations done)."""
     n = parent.shape[0]
     n_groups = t_group.shape[0]
     o_group = np.zeros(n_groups)
+    before = np.zeros(n_groups)
     done = 0
     for it in range(iterations + 1):
         out = np.zeros(n)
@@ -274,6 +283,8 @@ def _proportional_scaling(scale, read_link, read_node, read_w, coef, reads, pare
         o_group[:] = 0.0
         for j in range(ids.shape[0]):
             o_group[group[j]] += w[j] * out[ids[j]]
+        if it == 0:
+            before[:] = o_group
         if it == iterations:
             break
         r_group = np.ones(n_groups)
@@ -309,7 +320,7 @@ def _proportional_scaling(scale, read_link, read_node, read_w, coef, reads, pare
         for li in range(scale.shape[0]):
             f = factor[li] if reads[li] else 1.0
             scale[li] = min(max(scale[li] * f, lo), hi)
-    return o_group, done
+    return before, o_group, done
 
 
 def normalise(h: Hierarchy, links, target: np.ndarray, textures=None,
@@ -317,8 +328,9 @@ def normalise(h: Hierarchy, links, target: np.ndarray, textures=None,
               clip: tuple[float, float] = (0.5, 2.0)) -> tuple[np.ndarray, np.ndarray, dict]:
     """(scale of ``links`` (L,), scale of the convolution links (C,), stats): factors on the
     transfers so that every group of leaves sends out the ray-traced fraction ``target`` (n,)
-    (given on leaves, from ``n_rays`` rays each: a number or (n,); see :func:`trace_targets`). Leaves weigh by power when
-    ``radiosity`` (n,3) is given, else by area.
+    (given on leaves, from ``n_rays`` rays each: a number or (n,); see :func:`trace_targets`).
+    Leaves weigh by power when ``radiosity`` (n,3) is given, else by area. ``links`` and
+    ``textures`` must be unscaled (their powers are read as they are).
 
     A group is a patch, not a leaf: below a coarse link every leaf sends the same share, so
     single leaves are off by the link's spatial averaging (which its receiver does not see);
@@ -332,24 +344,12 @@ def normalise(h: Hierarchy, links, target: np.ndarray, textures=None,
     nd = h.nodes
     n = nd.n
     leaf = (nd.n_children[:n] == 0) & (nd.kind[:n] != CLUSTER)
-    has_tex = textures is not None and len(textures) and len(textures.entry_leaf)
-    t_emit = np.array([lk.emit for lk in textures.links], dtype=np.int64) if has_tex else np.zeros(0, np.int64)
-    n_std = len(links)
-    emit = np.concatenate([links.emit, t_emit])
+    # The links' powers as they are now: the caller resets earlier scales first.
+    emit, n_std, read_link, read_node, read_w, coef = _all_reads(h, links, textures)
     scale = np.ones(len(emit))
     if len(emit) == 0 or not np.any(leaf):
         return scale[:n_std], scale[n_std:], {"leaves": int(leaf.sum())}
-    power = np.concatenate([link_power(h, links), textures.link_power(h) if has_tex else np.zeros(0)])
-    # Standard links read as the gather does; convolution links read their source's mean.
-    std_reads, conv_reads = _reads(h, links.emit, links.ew), _reads(h, t_emit, None)
-    read_link = np.concatenate([std_reads[0], conv_reads[0] + n_std])
-    read_node = np.concatenate([std_reads[1], conv_reads[1]])
-    read_w = np.concatenate([std_reads[2], conv_reads[2]])
-    coef = read_w * power[read_link] / np.maximum(nd.area[read_node], 1e-300)
     reads = np.bincount(read_link, read_w, len(emit)) > 0
-
-    def out_of(sc):
-        return _down(h, np.bincount(read_node, coef * sc[read_link], n))
 
     ids = np.nonzero(leaf)[0]
     # Groups: a patch, unless a cluster above it emits a link. A cluster is read as its mean
@@ -380,8 +380,7 @@ def normalise(h: Hierarchy, links, target: np.ndarray, textures=None,
     sigma = SIGNIFICANCE * np.sqrt(np.bincount(group, w * w * t * (1 - t) / np.maximum(k, 1.0), n_groups))
     area = nd.area[:n].astype(np.float64)
     is_leaf = (nd.n_children[:n] == 0).astype(np.bool_)
-    before = np.bincount(group, w * out_of(scale)[ids], n_groups)
-    o_group, done = _proportional_scaling(
+    before, o_group, done = _proportional_scaling(
         scale, read_link, read_node, read_w, coef, reads, nd.parent[:n].astype(np.int64),
         is_leaf, area, ids.astype(np.int64), group.astype(np.int64), w, t_group, sigma,
         iterations, float(clip[0]), float(clip[1]))

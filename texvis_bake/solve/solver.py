@@ -164,10 +164,9 @@ def _normalise(prepared: Prepared, links: Links, textures: ConvTextures, radiosi
     target, rays = np.ones(n), np.zeros(n)
     target[leaf], rays[leaf] = trace_targets(prepared, leaf, seed=seed)
     links.scale, textures.scale = None, None
-    scale, t_scale, info = normalise(prepared.hierarchy, links, target,
-                                     textures if len(textures) else None, radiosity, n_rays=rays)
-    links.scale = scale.astype(np.float32)
-    textures.scale = t_scale if len(textures) else None
+    scale, t_scale, info = normalise(prepared.hierarchy, links, target, textures, radiosity,
+                                     n_rays=rays)
+    links.scale, textures.scale = scale.astype(np.float32), t_scale
     stats.normalisation = info | {"openness_rays": int(rays.sum())}
 
 
