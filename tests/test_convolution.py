@@ -63,6 +63,36 @@ def test_planar_parallel_mask_matches_visibility(weighted):
     assert times.ffts == (3 if not weighted else 7)  # kernels once + forward/inverse per blocker
 
 
+@pytest.mark.parametrize("weighted", [False, True])
+def test_planar_parallel_mask_is_exact_beside_the_source(weighted):
+    # A receiver reaching far beside the light (a floor under a ceiling panel): the main
+    # direction is the planes' common normal, not the centre-to-centre direction (which tilted
+    # the planes: max error 0.16 / 0.19 here before).
+    recv = _square(0.9, 0.3, 0.5, 0.0)
+    blk = (0.5, 0.15, 0.15, ZB)
+    frame = make_frame(SOURCE, recv, 4)
+    assert np.allclose(frame.axes[2], [0.0, 0.0, -1.0])
+    mask, _ = shadow_mask(frame, SOURCE, recv, 4, [_tris(_square(*blk))], 256, irradiance_weighted=weighted)
+    rng = np.random.default_rng(0)
+    y = np.column_stack([rng.uniform(0.4, 1.4, 1500), rng.uniform(-0.2, 0.8, 1500), np.zeros(1500)])
+    vis = _visibility(y, weighted, blockers=(blk,))[0]
+    assert (vis < 0.99).mean() > 0.3                     # the shadow covers much of the receiver
+    err = np.abs(mask.visibility(y) - vis)
+    assert err.max() <= 0.02, err.max()
+    assert err.mean() <= 0.003
+
+
+def test_main_direction_of_a_tilted_receiver_is_centre_to_centre():
+    # Planes more than 15 degrees apart are not parallel: the main direction stays the
+    # direction from the source centre to the receiver centre.
+    c = np.cos(np.radians(40.0))
+    s = np.sin(np.radians(40.0))
+    recv = np.array([[1.0, -0.5, 0.0], [1.0 + c, -0.5, s], [1.0 + c, 0.5, s], [1.0, 0.5, 0.0]])
+    frame = make_frame(SOURCE, recv, 4)
+    d = recv.mean(axis=0) - SOURCE.centre
+    assert np.allclose(frame.axes[2], d / np.linalg.norm(d))
+
+
 def test_sub_blockers_share_the_source_transform():
     """Two blockers at different altitudes, each with its own plane: exact where at most one of
     them occludes (the product of visibilities is exact there)."""
@@ -186,10 +216,12 @@ def test_textured_leaf_is_not_smoothed_with_neighbours_lit_by_standard_links():
     """Where a convolution link lands on a small receiver beside elements lit by standard links
     from the same light, the textured leaf's smooth part must be its own field: averaging corner
     values across the boundary added the neighbours' direct light to the texture (this box at
-    e_max 5 mm, six links on 0.25 m^2 receivers: penumbra error 0.187 of white before, 0.034
-    after; one link on the whole floor at the default e_max: 0.025)."""
+    e_max 5 mm: penumbra error 0.187 of white before, 0.034 after with six links on 0.25 m^2
+    receivers; since the main direction of parallel planes is their normal, 16 planes suffice
+    for two such receivers (64 would put links on the 1 m^2 quadrants, no standard-lit
+    neighbours): 0.028; one link on the whole floor at the default e_max: 0.025)."""
     scene = _floor_scene(boxes=[((-0.1, 0.0, -0.2), (0.3, 0.4, 0.2))], light_y=1.0, light_half=0.15)
-    sol = _solve(scene, e_max=0.005, max_sub_blockers=64)
+    sol = _solve(scene, e_max=0.005, max_sub_blockers=16)
     tex = sol.textures
     assert len(tex) >= 2
     nd = sol.hierarchy.nodes
@@ -204,6 +236,29 @@ def test_textured_leaf_is_not_smoothed_with_neighbours_lit_by_standard_links():
     assert np.abs(cv - np.maximum(own, 0)).max() <= 0.05 * lit
     mean, _, n = _penumbra_error(scene, sol, n=600, samples=256)
     assert n > 50 and mean < 0.05, mean
+
+
+def test_direct_light_alone_matches_the_reference_direct_light():
+    """solver.direct_light (one gather of the final links from the emitters) is the direct part
+    of the solution: below the full radiosity, and with the plate's bounce missing under it."""
+    from texvis_bake.bench.shadows import _penumbra_points
+    from texvis_bake.reference import ReferenceEstimator
+    from texvis_bake.solve.exposure import luminance
+    from texvis_bake.solve.solver import direct_light
+
+    scene = _floor_scene(plates=[(0.1, 0.0, 0.25, 0.6)])
+    sol = _solve(scene)
+    assert len(sol.textures) >= 1
+    tri, bary, _ = _penumbra_points(scene, sol.prepared.rays, 400, seed=5)
+    white = sol.params.display_white_w_m2
+    full = luminance(sol.evaluate(tri, bary))
+    direct = luminance(direct_light(sol).evaluate(tri, bary))
+    ref = luminance(ReferenceEstimator(scene, sol.prepared.rays).direct_radiosity(tri, bary, samples=512,
+                                                                                  seed=3).radiosity)
+    assert np.all(direct <= full + 1e-9 * white)
+    assert np.mean(full - direct) > 0.005 * white          # the floor-plate bounce
+    # 0.0107 measured; the full radiosity against the same reference: 0.0133
+    assert np.mean(np.abs(direct - ref)) / white < 0.0125
 
 
 def test_lower_e_max_gives_more_sub_blockers_and_lower_error():

@@ -34,6 +34,9 @@ def test_reference_direct_light_matches_point_form_factor():
     want = 0.5 * 10.0 * f
     assert np.allclose(got.radiosity[:, 0], want, rtol=0.02)
     assert np.all(got.stderr[:, 0] < 0.01 * want)
+    direct = est.direct_radiosity(tri, bary, samples=4000, seed=4)
+    assert np.allclose(direct.radiosity[:, 0], want, rtol=0.02)
+    assert np.all(direct.stderr[:, 0] < 0.01 * want)
 
 
 @pytest.fixture(scope="module")

@@ -160,6 +160,31 @@ class ReferenceEstimator:
                 h[okk] += self.dirl.irradiance_w_m2[li][None, :] * (cos_x[okk] * scale)[:, None]
         return h
 
+    def direct_radiosity(self, tri: np.ndarray, bary: np.ndarray, samples: int = 1024,
+                         seed: int = 0) -> ReferenceResult:
+        """Direct light only (W/m^2, (k,3)): B = M + rho H_direct at the points, H_direct by
+        ``samples`` next-event estimates per point (front side)."""
+        rng = np.random.default_rng(seed)
+        tri = np.asarray(tri, dtype=np.int64)
+        x = self.point_on_triangles(tri, np.asarray(bary, dtype=np.float64))
+        n = self.tri_n[tri]
+        k = len(tri)
+        total = np.zeros((k, 3))
+        total_sq = np.zeros((k, 3))
+        # Many samples per call: the points repeated, ~2^17 estimates at a time.
+        per_call = max(1, min(samples, (1 << 17) // max(k, 1)))
+        done = 0
+        while done < samples:
+            m = min(per_call, samples - done)
+            h = self._direct(np.tile(x, (m, 1)), np.tile(n, (m, 1)), rng).reshape(m, k, 3)
+            total += h.sum(axis=0)
+            total_sq += (h * h).sum(axis=0)
+            done += m
+        mean = total / samples
+        var = np.maximum(total_sq / samples - mean ** 2, 0.0)
+        rho = self.tri_rho[tri]
+        return ReferenceResult(self.tri_m[tri] + rho * mean, rho * np.sqrt(var / max(samples - 1, 1)), samples)
+
     def radiosity(self, tri: np.ndarray, bary: np.ndarray, samples: int = 64, seed: int = 0,
                   max_depth: int = 64, back: np.ndarray | None = None) -> ReferenceResult:
         """Radiosity (W/m^2) at points given as triangle ids (k,) and barycentrics (k,3).

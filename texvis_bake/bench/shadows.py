@@ -9,12 +9,14 @@
         sample (one floating blocker), each baked with and without convolution links against a
         converged Monte Carlo reference at penumbra points (points whose light is partly
         blocked); then plain hierarchical radiosity with eps_max and area_min lowered step by
-        step until it reaches the convolution solve's shadow error, and the ratio of the times.
+        step until it reaches the convolution solve's errors, and the ratios of the times.
 
-Shadow error: mean |B - B_ref| / display white over the penumbra points (a point is in penumbra
-when between 5 % and 95 % of its unoccluded direct light is blocked, measured by 512 rays to the
-lights). Every solve runs in this one process after a warm-up, so the ratios compare like with
-like on a noisy machine.
+Errors: mean |B - B_ref| / display white over the penumbra points (a point is in penumbra when
+between 5 % and 95 % of its unoccluded direct light is blocked, measured by 512 rays to the
+lights), of the direct light alone (the shadows, which convolution links compute: the headline
+ratio), of the indirect light and of the total radiosity (its indirect part comes from the same
+standard links in both methods, so the total's ratio is smaller). Every solve runs in this one
+process after a warm-up, so the ratios compare like with like on a noisy machine.
 """
 from __future__ import annotations
 
@@ -87,30 +89,60 @@ def _scene(name: str):
     return read_scene(path), "occluder sample (a floating blocker over a floor, 1 area light)"
 
 
+METRICS = (("direct", "direct light (the shadows)"), ("total", "total radiosity"))
+
+
+def _needed(plain_runs: list, target: float, key: str):
+    """Seconds plain HR needs for error ``target`` in ``key``: log-log interpolation between the
+    two runs that bracket it (None when no run reached it)."""
+    for a, b in zip(plain_runs, plain_runs[1:]):
+        ea, eb = a[key], b[key]
+        if ea > target >= eb:
+            s = np.log(target / ea) / np.log(eb / ea)
+            return float(np.exp(np.log(a["seconds"]) + s * np.log(b["seconds"] / a["seconds"])))
+    if plain_runs and plain_runs[0][key] <= target:
+        return plain_runs[0]["seconds"]
+    return None
+
+
 def shadows(scene_name: str = "office", reference_samples: int = 2048, points: int = 6000,
             max_seconds: float = 240.0) -> dict:
+    """Both solves' errors at penumbra points (mean |B - B_ref| / display white), split in two:
+    ``direct``: the direct light alone (:func:`texvis_bake.solve.solver.direct_light` against
+    next-event estimates, 2 x ``reference_samples`` per point): the shadows themselves, which
+    convolution links compute; ``total``: all of the radiosity, the indirect light included,
+    which both methods compute with the same standard links. Plain HR is refined until it
+    reaches the convolution solve's error in both (or ``max_seconds``)."""
     from ..config import SolverConfig
     from ..prepare import prepare
     from ..reference import ReferenceEstimator
     from ..solve.exposure import luminance
+    from ..solve.solver import direct_light
 
     scene, label = _scene(scene_name)
     prepared = prepare(scene)
     tri, bary, frac = _penumbra_points(scene, prepared.rays, points)
     t0 = time.perf_counter()
-    ref = luminance(ReferenceEstimator(scene, prepared.rays).radiosity(
-        tri, bary, samples=reference_samples, seed=11).radiosity)
+    est = ReferenceEstimator(scene, prepared.rays)
+    ref_run = est.radiosity(tri, bary, samples=reference_samples, seed=11)
+    ref_dir_run = est.direct_radiosity(tri, bary, samples=2 * reference_samples, seed=13)
+    ref, ref_dir = luminance(ref_run.radiosity), luminance(ref_dir_run.radiosity)
     t_ref = time.perf_counter() - t0
     _solve(scene, SolverConfig())                                            # warm-up (numba)
 
-    def error(sol):
+    def errors(sol):
         white = sol.params.display_white_w_m2
-        return float(np.mean(np.abs(luminance(sol.evaluate(tri, bary)) - ref)) / white)
+        full = luminance(sol.evaluate(tri, bary))
+        direct = luminance(direct_light(sol).evaluate(tri, bary))
+        return {"total": float(np.mean(np.abs(full - ref)) / white),
+                "direct": float(np.mean(np.abs(direct - ref_dir)) / white),
+                "indirect": float(np.mean(np.abs((full - direct) - (ref - ref_dir))) / white)}
 
     rows = []
     sol, t_conv, _ = _solve(scene, SolverConfig())
     base = sol.params
-    conv = {"method": "convolution", "seconds": t_conv, "shadow_error": error(sol),
+    white = base.display_white_w_m2
+    conv = {"method": "convolution", "seconds": t_conv, **errors(sol),
             "elements": sol.counts()["leaf_elements"], "links": sol.counts()["links"]["total"],
             "convolution_links": len(sol.textures), **{k: v for k, v in sol.textures.summary().items()
                                                          if k in ("ffts", "texture_size", "sub_blockers")}}
@@ -120,26 +152,26 @@ def shadows(scene_name: str = "office", reference_samples: int = 2048, points: i
         cfg = dataclasses.replace(SolverConfig(), no_convolution=True, eps_max=base.eps_max_w_m2 / f,
                                   area_min=base.area_min_m2 / f)
         sol, t, _ = _solve(scene, cfg)
-        run = {"method": f"plain HR, eps_max/{f}, area_min/{f}", "seconds": t, "shadow_error": error(sol),
+        run = {"method": f"plain HR, eps_max/{f}, area_min/{f}", "seconds": t, **errors(sol),
                "elements": sol.counts()["leaf_elements"], "links": sol.counts()["links"]["total"]}
         rows.append(run)
         plain_runs.append(run)
-        if run["shadow_error"] <= conv["shadow_error"] or t > max_seconds:
+        if all(run[k] <= conv[k] for k, _ in METRICS) or t > max_seconds:
             break
-    # Time plain HR needs for the convolution solve's error: log-log interpolation between the
-    # two runs that bracket it (None when no run reached it).
-    needed = None
-    for a, b in zip(plain_runs, plain_runs[1:]):
-        if a["shadow_error"] > conv["shadow_error"] >= b["shadow_error"]:
-            s = np.log(conv["shadow_error"] / a["shadow_error"]) / np.log(b["shadow_error"] / a["shadow_error"])
-            needed = float(np.exp(np.log(a["seconds"]) + s * np.log(b["seconds"] / a["seconds"])))
-    if needed is None and plain_runs[0]["shadow_error"] <= conv["shadow_error"]:
-        needed = plain_runs[0]["seconds"]
+    ratios = {}
+    for key, what in METRICS:
+        needed = _needed(plain_runs, conv[key], key)
+        ratios[key] = {"what": what, "plain_seconds_for_equal_error": needed,
+                       "speedup": (needed / t_conv) if needed else None, "reached": needed is not None}
     return {"scene": label,
             "penumbra_points": int(len(tri)), "reference_samples": reference_samples,
-            "reference_seconds": t_ref, "runs": rows, "plain_seconds_for_equal_error": needed,
-            "speedup": (needed / t_conv) if needed else None,
-            "reached": needed is not None}
+            "reference_seconds": t_ref,
+            "reference_noise": {"total": float(np.mean(luminance(ref_run.stderr)) / white),
+                                "direct": float(np.mean(luminance(ref_dir_run.stderr)) / white)},
+            "runs": rows, "ratios": ratios,
+            # the headline: the shadows' error (direct light), as before for compatibility
+            "plain_seconds_for_equal_error": ratios["direct"]["plain_seconds_for_equal_error"],
+            "speedup": ratios["direct"]["speedup"], "reached": ratios["direct"]["reached"]}
 
 
 def print_conv_link(res: dict) -> None:
@@ -149,14 +181,19 @@ def print_conv_link(res: dict) -> None:
 
 
 def print_shadows(res: dict) -> None:
+    noise = res["reference_noise"]
     print(f"{res['scene']}: {res['penumbra_points']} penumbra points, reference "
-          f"{res['reference_samples']} paths/point ({res['reference_seconds']:.1f} s)")
-    print(f"  {'method':34s} {'time s':>8s} {'shadow err':>10s} {'elements':>9s} {'links':>9s} conv")
+          f"{res['reference_samples']} paths/point + {2 * res['reference_samples']} direct-light samples "
+          f"({res['reference_seconds']:.1f} s; its standard error {noise['total']:.4f} / {noise['direct']:.4f})")
+    print("  mean |B - B_ref| / display white at the penumbra points: of the direct light (the shadows),")
+    print("  of the indirect light, and of the total radiosity")
+    print(f"  {'method':34s} {'time s':>8s} {'direct':>8s} {'indirect':>8s} {'total':>8s} {'elements':>9s} {'links':>9s} conv")
     for r in res["runs"]:
-        print(f"  {r['method']:34s} {r['seconds']:8.2f} {r['shadow_error']:10.4f} {r['elements']:9d} "
-              f"{r['links']:9d} {r.get('convolution_links', '')}")
-    if res["reached"]:
-        print(f"  plain HR needs {res['plain_seconds_for_equal_error']:.2f} s for the convolution solve's "
-              f"shadow error: {res['speedup']:.1f}x the convolution solve's time")
-    else:
-        print("  plain HR did not reach the convolution solve's shadow error within the sweep")
+        print(f"  {r['method']:34s} {r['seconds']:8.2f} {r['direct']:8.4f} {r['indirect']:8.4f} {r['total']:8.4f} "
+              f"{r['elements']:9d} {r['links']:9d} {r.get('convolution_links', '')}")
+    for key, q in res["ratios"].items():
+        if q["reached"]:
+            print(f"  {q['what']}: plain HR needs {q['plain_seconds_for_equal_error']:.2f} s for the convolution "
+                  f"solve's error: {q['speedup']:.1f}x the convolution solve's time")
+        else:
+            print(f"  {q['what']}: plain HR did not reach the convolution solve's error within the sweep")

@@ -9,8 +9,8 @@ can (:mod:`.energy`).
 """
 from __future__ import annotations
 
+import dataclasses
 import math
-
 import time
 from dataclasses import dataclass, field
 
@@ -281,3 +281,15 @@ def solve(prepared: Prepared, cfg: SolverConfig, progress=None, budget: Budget |
     return Solution(prepared=prepared, links=links, b=state.b, b_samples=state.b_samples,
                     params=params, stats=stats, refine_stats=refiner.stats,
                     textures=textures, decide_stats=decider.stats if decider else None)
+
+
+def direct_light(sol: Solution) -> Solution:
+    """The solution's direct light alone, B = E + rho H_direct: one gather of its final links and
+    textures with only the emitters' exitance (what its shadows are made of). Shares the
+    hierarchy, links and textures with ``sol``; used by the shadow benchmark to tell the
+    shadows' error from the indirect light's."""
+    state = _State(sol.prepared)
+    dirl = sol.prepared.directional
+    _iterate(state, Links(), dirl, np.inf, 1)                       # B = exitance, pulled up
+    _iterate(state, sol.links, dirl, np.inf, 1, sol.textures)
+    return dataclasses.replace(sol, b=state.b, b_samples=state.b_samples, _corner=None)

@@ -43,6 +43,7 @@ from .fft import Correlator, padded_shape
 from .raster import coverage, depth_image, disk_image, value_image
 
 FFT_SIDE_CAP = 2  # a sub-blocker's image is at most this many times the texture's side
+PARALLEL_COS = float(np.cos(np.radians(15.0)))  # source and receiver planes this close: see _parallel_direction
 
 
 @dataclass
@@ -114,10 +115,26 @@ def make_frame(source: Source, recv_poly: np.ndarray, recv_nv: int) -> Frame:
     o = np.asarray(source.centre, dtype=np.float64)
     d = rc - o
     d = d / np.linalg.norm(d)
+    if source.normal is not None:
+        d = _parallel_direction(d, np.asarray(source.normal, dtype=np.float64), _recv_normal(recv_poly[:recv_nv]))
     fr = Frame(o, _basis(d), False, 1.0)
     h = fr.local(recv_poly[:recv_nv])[:, 2]
     fr.h_r = float(0.5 * (h.min() + h.max()))
     return fr
+
+
+def _parallel_direction(d: np.ndarray, n_s: np.ndarray, n_r: np.ndarray) -> np.ndarray:
+    """The main direction for a source and receiver in (nearly) parallel planes: the bisector of
+    their facing normals (exactly their common normal when parallel), which puts every point of
+    each at one depth, so horizontal blockers between a ceiling light and a floor are the seed's
+    exact planar-parallel case however far the receiver reaches beside the light. Otherwise the
+    centre-to-centre direction ``d``."""
+    n_s = n_s * np.sign(n_s @ d or 1.0)          # the side facing the receiver
+    n_r = n_r * -np.sign(n_r @ d or 1.0)         # the receiver's side facing the source
+    if float(-(n_s @ n_r)) < PARALLEL_COS:
+        return d
+    b = n_s - n_r
+    return b / np.linalg.norm(b)
 
 
 def source_extent(frame: Frame, source: Source) -> tuple[np.ndarray, np.ndarray]:
