@@ -37,6 +37,7 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 from scipy.ndimage import map_coordinates
 
 from .fft import Correlator, padded_shape
@@ -450,17 +451,30 @@ def _blend_layers(frame: Frame, local: np.ndarray, planes: np.ndarray, vis: list
     return out_v, out_w
 
 
+def _axis(c: np.ndarray, n: int):
+    c = np.clip(c, 0.0, n - 1.0)
+    i0 = np.minimum(np.floor(c).astype(np.int64), max(n - 2, 0))
+    return i0, np.minimum(i0 + 1, n - 1), c - i0
+
+
+@njit(cache=True)
+def _bilinear_grid(img, x0, x1, fx, y0, y1, fy):
+    out = np.empty((len(x0), len(y0)))
+    for i in range(len(x0)):
+        a, b, f = x0[i], x1[i], fx[i]
+        for j in range(len(y0)):
+            lo = img[a, y0[j]] * (1.0 - f) + img[b, y0[j]] * f
+            hi = img[a, y1[j]] * (1.0 - f) + img[b, y1[j]] * f
+            out[i, j] = lo * (1.0 - fy[j]) + hi * fy[j]
+    return out
+
+
 def _resample(img: np.ndarray, cx: np.ndarray, cy: np.ndarray) -> np.ndarray:
     """Bilinear samples (len(cx), len(cy)) of ``img`` at the grid cx x cy (texel units,
-    clamped at the edges): the grids are axis-aligned, so two 1D passes do it."""
-    def axis(c, n):
-        c = np.clip(c, 0.0, n - 1.0)
-        i0 = np.minimum(np.floor(c).astype(np.int64), max(n - 2, 0))
-        return i0, np.minimum(i0 + 1, n - 1), c - i0
-    x0, x1, fx = axis(cx, img.shape[0])
-    y0, y1, fy = axis(cy, img.shape[1])
-    rows = img[x0] * (1.0 - fx)[:, None] + img[x1] * fx[:, None]
-    return rows[:, y0] * (1.0 - fy)[None, :] + rows[:, y1] * fy[None, :]
+    clamped at the edges)."""
+    x0, x1, fx = _axis(cx, img.shape[0])
+    y0, y1, fy = _axis(cy, img.shape[1])
+    return _bilinear_grid(img, x0, x1, fx, y0, y1, fy)
 
 
 def polygon_triangles(polys: np.ndarray, nverts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -17,7 +17,25 @@ SUPERSAMPLE = 4
 
 @njit(cache=True)
 def _raster(tris, values, nx, ny, ss, use_values):
-    sub = np.zeros((nx * ss, ny * ss), dtype=np.float32)
+    out = np.zeros((nx, ny), dtype=np.float64)
+    # Supersamples only over the pixels the triangles' union of boxes touches (a blocker is
+    # often a small part of its padded image).
+    bx0, bx1, by0, by1 = nx, -1, ny, -1
+    for t in range(tris.shape[0]):
+        xs = (tris[t, 0, 0], tris[t, 1, 0], tris[t, 2, 0])
+        ys = (tris[t, 0, 1], tris[t, 1, 1], tris[t, 2, 1])
+        if not (np.isfinite(xs[0]) and np.isfinite(xs[1]) and np.isfinite(xs[2])
+                and np.isfinite(ys[0]) and np.isfinite(ys[1]) and np.isfinite(ys[2])):
+            continue
+        bx0 = min(bx0, max(int(np.floor(min(xs[0], xs[1], xs[2]))), 0))
+        bx1 = max(bx1, min(int(np.ceil(max(xs[0], xs[1], xs[2]))), nx - 1))
+        by0 = min(by0, max(int(np.floor(min(ys[0], ys[1], ys[2]))), 0))
+        by1 = max(by1, min(int(np.ceil(max(ys[0], ys[1], ys[2]))), ny - 1))
+    if bx1 < bx0 or by1 < by0:
+        return out
+    wx, wy = (bx1 - bx0 + 1) * ss, (by1 - by0 + 1) * ss
+    ox, oy = bx0 * ss, by0 * ss
+    sub = np.zeros((wx, wy), dtype=np.float32)
     inv = 1.0 / ss
     for t in range(tris.shape[0]):
         x0, y0 = tris[t, 0, 0], tris[t, 0, 1]
@@ -29,10 +47,10 @@ def _raster(tris, values, nx, ny, ss, use_values):
         if area < 0.0:
             x1, y1, x2, y2 = x2, y2, x1, y1
         val = values[t] if use_values else 1.0
-        lo_x = max(int(np.floor(min(x0, x1, x2) * ss)), 0)
-        hi_x = min(int(np.ceil(max(x0, x1, x2) * ss)), nx * ss - 1)
-        lo_y = max(int(np.floor(min(y0, y1, y2) * ss)), 0)
-        hi_y = min(int(np.ceil(max(y0, y1, y2) * ss)), ny * ss - 1)
+        lo_x = max(int(np.floor(min(x0, x1, x2) * ss)), ox)
+        hi_x = min(int(np.ceil(max(x0, x1, x2) * ss)), ox + wx - 1)
+        lo_y = max(int(np.floor(min(y0, y1, y2) * ss)), oy)
+        hi_y = min(int(np.ceil(max(y0, y1, y2) * ss)), oy + wy - 1)
         for sx in range(lo_x, hi_x + 1):
             px = (sx + 0.5) * inv
             for sy in range(lo_y, hi_y + 1):
@@ -41,15 +59,14 @@ def _raster(tris, values, nx, ny, ss, use_values):
                 e1 = (x2 - x1) * (py - y1) - (y2 - y1) * (px - x1)
                 e2 = (x0 - x2) * (py - y2) - (y0 - y2) * (px - x2)
                 if e0 >= 0.0 and e1 >= 0.0 and e2 >= 0.0:
-                    sub[sx, sy] = val
-    out = np.zeros((nx, ny), dtype=np.float64)
-    for i in range(nx):
-        for j in range(ny):
+                    sub[sx - ox, sy - oy] = val
+    for i in range(bx1 - bx0 + 1):
+        for j in range(by1 - by0 + 1):
             s = 0.0
             for a in range(ss):
                 for b in range(ss):
                     s += sub[i * ss + a, j * ss + b]
-            out[i, j] = s / (ss * ss)
+            out[bx0 + i, by0 + j] = s / (ss * ss)
     return out
 
 
