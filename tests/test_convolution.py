@@ -93,6 +93,25 @@ def test_main_direction_of_a_tilted_receiver_is_centre_to_centre():
     assert np.allclose(frame.axes[2], d / np.linalg.norm(d))
 
 
+def test_receiver_reaching_far_beside_the_light_is_refused_as_oblique():
+    # With parallel planes the mask would be exact, but a 20 m floor whose centre sees a corner
+    # light at 80 degrees gets most of its texels where the light is faint (the generated 4k
+    # room: 45 such whole-floor links made its solve 3x slower).
+    from texvis_bake import radiometry
+    from texvis_bake.scene import SceneBuilder
+
+    b = SceneBuilder("<far>")
+    grey = b.material("grey", (0.5, 0.5, 0.5))
+    light = b.material("light", (0, 0, 0), radiometry.exitance_from_radiance(np.full(3, 20.0)))
+    _quad_mesh(b, "floor", [_plate(0, 0, 10.0, 0.0)], grey)
+    _quad_mesh(b, "plate", [_plate(8.0, 8.0, 0.2, 1.0)], grey, double_sided=True)
+    _quad_mesh(b, "light", [_plate(8.0, 8.0, 0.25, 2.0, down=True)], light, is_light=True)
+    sol = _solve(b.build(), quality="draft")
+    assert sol.decide_stats.refused["receiver oblique"] >= 1
+    floor_root = int(sol.hierarchy.patch_node[0])
+    assert all(lk.recv != floor_root for lk in sol.textures.links)
+
+
 def test_sub_blockers_share_the_source_transform():
     """Two blockers at different altitudes, each with its own plane: exact where at most one of
     them occludes (the product of visibilities is exact there)."""

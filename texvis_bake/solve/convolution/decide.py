@@ -26,11 +26,15 @@ visibility is not proven full, in this order:
    of one plane each; that cannot draw a chair leg standing on the floor (the seed's "chair
    feet"), whose penumbra grows from nothing at its foot;
 6. predicted time C (2 + 2N) n^2 log2(n)^2 <= ``t_max`` ("over t_max");
-7. (checked before 5) R faces the main direction within 45 degrees ("receiver oblique"): a
-   receiver seen at a grazing angle projects onto a sliver of the mask plane, its texels
-   stretched along it (measured: shadows under a shelf lost on the wall below a ceiling patch;
-   at 60 degrees the Cornell box's back wall, lit from the ceiling, got a seam at the tall
-   block's height once elements were finer, and its error rose with the quality knob).
+7. (checked before 5) R's centre sees S within 45 degrees of R's normal ("receiver
+   oblique"): a receiver seen at a grazing angle projects onto a sliver of the mask plane, its
+   texels stretched along it (measured: shadows under a shelf lost on the wall below a ceiling
+   patch; at 60 degrees the Cornell box's back wall, lit from the ceiling, got a seam at the tall
+   block's height once elements were finer, and its error rose with the quality knob). Where
+   the planes are parallel the frame is exact (:func:`.mask.make_frame`), but the test still
+   uses the centre-to-centre direction: such a receiver lies mostly far beside the source,
+   where its light is faint, and a mask over all of it wastes texels and display samples (a
+   496 m^2 floor under each of 45 ceiling lights: 7,090 leaves per link, 3.1 -> 9.8 s).
 
 Pairs refused for 5 or 6 are tried again on their children (smaller receivers see fewer
 blockers and need smaller textures); other refusals hold for the children too. Pairs failing 3
@@ -269,7 +273,12 @@ class Decider:
             return None, R_NONE
         src = self.source_of(e)
         frame = make_frame(src, poly, nv)
-        if abs(float(frame.axes[2] @ rnormal[0])) < MIN_FACING_COS:
+        if src.distant:
+            view = frame.axes[2]
+        else:
+            view = poly[:nv].mean(axis=0) - np.asarray(src.centre, dtype=np.float64)
+            view = view / max(float(np.linalg.norm(view)), 1e-300)
+        if abs(float(view @ rnormal[0])) < MIN_FACING_COS:
             return None, R_OBLIQUE
         if not src.distant and src.normal is None:
             # A cluster source: blockers lie beyond its deepest point along the main direction.
