@@ -37,15 +37,18 @@ SIGNIFICANCE = 2.0      # standard errors of the openness estimate a patch must 
 CLUSTER_SHARE = 0.02    # share of its light a cluster's own links carry to merge its patches
 
 
-def receiver_response(h: Hierarchy) -> tuple[np.ndarray, np.ndarray]:
+def receiver_response(h: Hierarchy, reflecting_only: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """(r (n,4), R (n_cluster_ids,26)): power (W) the leaves below a node take in per W/m^2 of
-    irradiance at each of its samples (element) or in each direction bin (cluster)."""
+    irradiance at each of its samples (element) or in each direction bin (cluster).
+    ``reflecting_only``: black leaves (rho = 0: a lamp inside a cluster receiver) take nothing."""
     nd = h.nodes
     n = nd.n
     r = np.zeros((n, 4))
     n_cl = len(h.projected)
     big_r = np.zeros((n_cl, len(DIRS)))
     leaf = nd.n_children[:n] == 0
+    if reflecting_only:
+        leaf &= nd.rho[:n].max(axis=1) > 0
     r[leaf] = nd.area[:n][leaf, None] * nd.sample_w[:n][leaf]
     depth = nd.depth[:n]
     kind = nd.kind[:n]
@@ -116,15 +119,16 @@ def _reads(h: Hierarchy, emit: np.ndarray, ew: np.ndarray | None):
     return link, node, weight
 
 
-def _all_reads(h: Hierarchy, links, textures=None):
+def _all_reads(h: Hierarchy, links, textures=None, reflecting_only: bool = False):
     """Standard links (as the gather reads them) followed by convolution links (their source's
-    mean), with their current power (scales included): (emit (L+C,), number of standard links,
-    and per read of a node: link, node, coef = weight * power / area of the node)."""
+    mean), with their current power (scales included; ``reflecting_only``: the power onto
+    reflecting leaves only): (emit (L+C,), number of standard links, and per read of a node:
+    link, node, coef = weight * power / area of the node)."""
     t_emit = np.zeros(0, np.int64)
     t_pow = np.zeros(0)
     if textures is not None and len(textures) and len(textures.entry_leaf):
         t_emit = np.array([lk.emit for lk in textures.links], dtype=np.int64)
-        t_pow = textures.link_power(h)
+        t_pow = textures.link_power(h, reflecting_only)
         if textures.scale is not None:
             t_pow = t_pow * textures.scale
     n_std = len(links)
@@ -132,7 +136,7 @@ def _all_reads(h: Hierarchy, links, textures=None):
     link = np.concatenate([std[0], conv[0] + n_std])
     node = np.concatenate([std[1], conv[1]])
     weight = np.concatenate([std[2], conv[2]])
-    power = np.concatenate([link_power(h, links), t_pow])
+    power = np.concatenate([link_power(h, links, receiver_response(h, reflecting_only)), t_pow])
     coef = weight * power[link] / np.maximum(h.nodes.area[node], 1e-300)
     return np.concatenate([links.emit, t_emit]), n_std, link, node, weight, coef
 
@@ -344,8 +348,11 @@ def normalise(h: Hierarchy, links, target: np.ndarray, textures=None,
     nd = h.nodes
     n = nd.n
     leaf = (nd.n_children[:n] == 0) & (nd.kind[:n] != CLUSTER)
-    # The links' powers as they are now: the caller resets earlier scales first.
-    emit, n_std, read_link, read_node, read_w, coef = _all_reads(h, links, textures)
+    # The links' powers as they are now (the caller resets earlier scales first), onto
+    # reflecting leaves only: the target counts what reaches a reflecting surface, and light a
+    # cluster link puts on a lamp inside its receiver is absorbed there (counted, it made the
+    # ceilings of the generated rooms 3-8 % too dark: their lamps hang in ceiling clusters).
+    emit, n_std, read_link, read_node, read_w, coef = _all_reads(h, links, textures, reflecting_only=True)
     scale = np.ones(len(emit))
     if len(emit) == 0 or not np.any(leaf):
         return scale[:n_std], scale[n_std:], {"leaves": int(leaf.sum())}

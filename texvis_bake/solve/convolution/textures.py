@@ -256,9 +256,12 @@ class ConvTextures:
             out *= self.scale[:, None]
         return out
 
-    def link_power(self, h: Hierarchy) -> np.ndarray:
-        """(links,) power (W) each link delivers per W/m^2 of its source, unscaled."""
+    def link_power(self, h: Hierarchy, reflecting_only: bool = False) -> np.ndarray:
+        """(links,) power (W) each link delivers per W/m^2 of its source, unscaled (onto
+        reflecting leaves only, if asked)."""
         area = h.nodes.area[self.entry_leaf]
+        if reflecting_only:
+            area = area * (h.nodes.rho[self.entry_leaf].max(axis=1) > 0)
         return np.bincount(self.entry_link, area * self.entry_g, len(self.links))
 
     def leaf_irradiance(self, b_node: np.ndarray, dirl: Directional, n_nodes: int) -> np.ndarray:
