@@ -280,6 +280,47 @@ def test_direct_light_alone_matches_the_reference_direct_light():
     assert np.mean(np.abs(direct - ref)) / white < 0.0125
 
 
+def test_standing_blocks_mask_matches_visibility_beside_them(samples_dir):
+    """The Cornell floor's link (both blocks standing on it, layered planes): its mask against
+    ray-traced, kernel-weighted visibility of the light at floor points in penumbra. Beside a
+    block the nearest silhouette edge is its foot, but its top hides part of the light: the
+    depth slabs' bound (mask.shadow_mask) brought the mean error there from 0.086 to 0.040."""
+    from texvis_bake.io import read_scene
+
+    scene = read_scene(samples_dir / "cornell_box.usda")
+    sol = _solve(scene)
+    nd = sol.hierarchy.nodes
+    rays = sol.prepared.rays
+    floor = [lk for lk in sol.textures.links if lk.emit >= 0 and nd.kind[lk.recv] != 1
+             and nd.normal[lk.recv][1] > 0.9 and lk.n_sub_blockers > 1]
+    assert floor
+    lk = max(floor, key=lambda lk: nd.area[lk.recv])
+    rng = np.random.default_rng(0)
+    poly, src = nd.verts[lk.recv][:4], nd.verts[lk.emit][:4]
+    rn, ns = nd.normal[lk.recv], nd.normal[lk.emit]
+
+    def on(q, a, b):
+        return ((1 - a) * (1 - b))[:, None] * q[0] + (a * (1 - b))[:, None] * q[1] + (a * b)[:, None] * q[2] \
+            + ((1 - a) * b)[:, None] * q[3]
+
+    k, m = 600, 256
+    y = on(poly, rng.random(k), rng.random(k))
+    x = on(src, rng.random(m), rng.random(m))
+    yy, xx = np.repeat(y, m, 0), np.tile(x, (k, 1))
+    d = xx - yy
+    r2 = (d * d).sum(1)
+    w = np.maximum(d @ rn, 0) * np.maximum(-(d @ ns), 0) / (r2 * r2)
+    eps = rays.epsilon_m
+    blocked = rays.occluded(yy + eps * rn, xx - eps * d / np.sqrt(r2)[:, None])
+    vis = (w * ~blocked).reshape(k, m).sum(1) / w.reshape(k, m).sum(1)
+    hidden = rays.occluded(y + eps * rn, y + 0.2 * rn)           # under a block
+    pen = ~hidden & (vis > 0.05) & (vis < 0.95)
+    assert pen.sum() > 50
+    err = lk.mask.visibility(y[pen]) - vis[pen]
+    assert np.abs(err).mean() < 0.055, np.abs(err).mean()
+    assert abs(err.mean()) < 0.035, err.mean()
+
+
 def test_lower_e_max_gives_more_sub_blockers_and_lower_error():
     # Plates at three heights: one plane for all of them draws every penumbra wrong.
     scene = _floor_scene(plates=[(-0.5, -0.4, 0.18, 0.25), (0.0, 0.45, 0.18, 0.8), (0.5, -0.3, 0.18, 1.35)])

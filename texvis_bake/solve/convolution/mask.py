@@ -40,6 +40,7 @@ import numpy as np
 from numba import njit
 from scipy.ndimage import map_coordinates
 
+from .blockers import clip_triangles
 from .fft import Correlator, padded_shape
 from .raster import coverage, depth_image, disk_image, value_image
 
@@ -259,14 +260,36 @@ def shadow_mask(frame: Frame, source: Source, recv_poly: np.ndarray, recv_nv: in
     local = [frame.local(b.reshape(-1, 3)).reshape(-1, 3, 3) for b in blockers]
     # Layers: (sub-blocker, plane depth). One plane at the middle of the sub-blocker's depth
     # range, or the planes the caller asks for (a layered sub-blocker, see _blend_layers).
-    layer_of, layer_h = [], []
+    # A layered sub-blocker also gets one *slab* per plane: the part of it within that plane's
+    # depth interval (boundaries half-way between planes), drawn on the plane (see below).
+    # Only on a receiver facing the main direction (every point at the mask plane's depth): on a
+    # slanted one, a slab deeper than a receiver point lies behind it, and a slab's blur is the
+    # mask plane's, not the point's (the Cornell back wall behind the tall block got too dark).
+    h_recv = frame.local(recv)[:, 2]
+    flat = float(np.ptp(h_recv)) <= 1e-3 * max(abs(frame.h_r), float(np.ptp(frame.local(np.concatenate(
+        [b.reshape(-1, 3) for b in blockers]))[:, 2])), 1e-12)
+    layer_of, layer_h, layer_tris, layer_slab = [], [], [], []
     for i, lc in enumerate(local):
-        hs = None if layers is None or layers[i] is None else np.asarray(layers[i], dtype=np.float64)
+        hs = None if layers is None or layers[i] is None else np.sort(np.asarray(layers[i], dtype=np.float64))
         if hs is None or len(hs) == 0:
             hs = np.array([0.5 * (lc[..., 2].min() + lc[..., 2].max())])
         layer_of += [i] * len(hs)
         layer_h += list(hs)
+        layer_tris += [lc] * len(hs)
+        layer_slab += [False] * len(hs)
+        if len(hs) > 1 and flat:
+            cuts = np.concatenate([[-np.inf], 0.5 * (hs[1:] + hs[:-1]), [np.inf]])
+            for hj, lo_, hi_ in zip(hs, cuts[:-1], cuts[1:]):
+                planes = [[0.0, 0.0, 1.0, lo_], [0.0, 0.0, -1.0, -hi_]]
+                planes = np.array([pl for pl in planes if np.isfinite(pl[3])]).reshape(-1, 4)
+                part = clip_triangles(np.ascontiguousarray(lc), planes)[0] if len(planes) else lc
+                if len(part):
+                    layer_of.append(i)
+                    layer_h.append(hj)
+                    layer_tris.append(part)
+                    layer_slab.append(True)
     layer_of = np.array(layer_of)
+    layer_slab = np.array(layer_slab, dtype=bool)
     h_b = np.array(layer_h)
     if frame.distant:
         t = np.ones(len(h_b))
@@ -274,7 +297,7 @@ def shadow_mask(frame: Frame, source: Source, recv_poly: np.ndarray, recv_nv: in
     else:
         h_b = np.clip(h_b, 1e-6 * frame.h_r, frame.h_r)
         t, k = frame.scales(h_b)
-    times.sub_blockers = len(h_b)
+    times.sub_blockers = int((~layer_slab).sum())       # planes (the slabs reuse them)
     penumbra = s_size * k / t            # width on the receiver plane
     conv = penumbra >= 0.5 * pix
     centres = [grid[a] + pix * np.arange(nxy[a]) for a in range(2)]
@@ -283,7 +306,7 @@ def shadow_mask(frame: Frame, source: Source, recv_poly: np.ndarray, recv_nv: in
     res_w = [None] * len(h_b)
     for j in np.nonzero(~conv)[0]:
         # Sharp layers: coverage on the receiver's own grid, scaled into their plane.
-        q = frame.onto(local[layer_of[j]].reshape(-1, 3), h_b[j]).reshape(-1, 3, 2)
+        q = frame.onto(layer_tris[j].reshape(-1, 3), h_b[j]).reshape(-1, 3, 2)
         origin = t[j] * (grid - 0.5 * pix)
         res_vis[j] = 1.0 - coverage((q - origin) / (t[j] * pix), nxy)
     first_order = False
@@ -348,7 +371,7 @@ def shadow_mask(frame: Frame, source: Source, recv_poly: np.ndarray, recv_nv: in
             t0 = time.perf_counter()
             q0 = t[j] * (r_lo - rho_j)           # blocker-plane coordinate of mask texel 0's centre
             b_origin = q0 + k[j] * s_lo          # lower corner of blocker texel 0
-            q = frame.onto(local[layer_of[j]].reshape(-1, 3), h_b[j]).reshape(-1, 3, 2)
+            q = frame.onto(layer_tris[j].reshape(-1, 3), h_b[j]).reshape(-1, 3, 2)
             img = coverage((q - b_origin) / h_j, size)
             times.images_s += time.perf_counter() - t0
             t1 = time.perf_counter()
@@ -371,13 +394,34 @@ def shadow_mask(frame: Frame, source: Source, recv_poly: np.ndarray, recv_nv: in
     v0 = np.ones(nxy)
     w = np.zeros((2,) + nxy)
     for i in range(len(local)):
-        js = np.nonzero(layer_of == i)[0]
+        js = np.nonzero((layer_of == i) & ~layer_slab)[0]
+        covered = None
         if len(js) == 1:
             vis, o1 = res_vis[js[0]], res_w[js[0]]
         else:
-            vis, o1 = _blend_layers(frame, local[i], h_b[js], [res_vis[j] for j in js],
-                                    [res_w[j] for j in js], grid, pix, nxy, recv.mean(axis=0),
-                                    _recv_normal(recv))
+            vis, o1, covered = _blend_layers(frame, local[i], h_b[js], [res_vis[j] for j in js],
+                                             [res_w[j] for j in js], grid, pix, nxy, recv.mean(axis=0),
+                                             _recv_normal(recv))
+        slabs = np.nonzero((layer_of == i) & layer_slab)[0]
+        if len(slabs):
+            # Outside the silhouette seen from the source centre, the union of the slabs hides
+            # at least as much of the source as any one of them: beside a block standing on the
+            # receiver its top hides part of the source from points whose nearest silhouette
+            # edge is the foot, where the blend reads a sharp plane. (Inside, next to the
+            # block's walls, a flattened slab over-darkens: 0.26 against 0.03 of visibility.)
+            # Measured on the Cornell floor against ray-traced visibility: penumbra error
+            # 0.075 -> 0.029, bias +0.049 -> 0.00.
+            s_vis = np.stack([res_vis[j] for j in slabs])
+            pick = np.argmin(s_vis, axis=0)
+            s_min = np.take_along_axis(s_vis, pick[None], axis=0)[0]
+            darker = s_min < vis
+            if covered is not None:
+                darker &= ~covered
+            if o1 is not None:
+                s_w = np.stack([res_w[j] for j in slabs])                # (S,2,nx,ny)
+                w_pick = np.stack([np.take_along_axis(s_w[:, a], pick[None], axis=0)[0] for a in range(2)])
+                o1 = np.where(darker[None], w_pick, o1)
+            vis = np.where(darker, s_min, vis)
         if first_order:
             w = w * vis + (o1 if o1 is not None else 0.0) * v0
         v0 = v0 * vis
@@ -391,7 +435,9 @@ def _blend_layers(frame: Frame, local: np.ndarray, planes: np.ndarray, vis: list
                   grid: np.ndarray, pix: float, nxy: tuple, recv_centre: np.ndarray,
                   recv_normal: np.ndarray):
     """One sub-blocker drawn on several planes: each texel reads the planes at an *effective*
-    depth, interpolated between the two planes around it (linearly in penumbra width).
+    depth, interpolated between the two planes around it (linearly in penumbra width). Returns
+    the visibility, its first-order moments and the texels the sub-blocker covers as seen from
+    the source centre.
 
     The effective depth is that of the blocker's silhouette edge nearest to the texel (seen from
     the source centre, from a depth image and a distance transform), corrected for the receiver
@@ -406,7 +452,7 @@ def _blend_layers(frame: Frame, local: np.ndarray, planes: np.ndarray, vis: list
     depth = depth_image((q - (grid - 0.5 * pix)) / pix, local[..., 2], nxy)
     covered = np.isfinite(depth)
     if not covered.any():
-        return vis[0], o1[0]
+        return vis[0], o1[0], covered
     inner = covered.copy()
     inner[1:] &= covered[:-1]
     inner[:-1] &= covered[1:]
@@ -448,7 +494,7 @@ def _blend_layers(frame: Frame, local: np.ndarray, planes: np.ndarray, vis: list
     if o1[0] is not None:
         w_stack = np.stack([o1[j] for j in order])               # (K,2,nx,ny)
         out_w = np.stack([(1 - f) * pick(w_stack[:, a], lo) + f * pick(w_stack[:, a], hi) for a in range(2)])
-    return out_v, out_w
+    return out_v, out_w, covered
 
 
 def _axis(c: np.ndarray, n: int):
