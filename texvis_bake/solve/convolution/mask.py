@@ -265,9 +265,8 @@ def shadow_mask(frame: Frame, source: Source, recv_poly: np.ndarray, recv_nv: in
     # Only on a receiver facing the main direction (every point at the mask plane's depth): on a
     # slanted one, a slab deeper than a receiver point lies behind it, and a slab's blur is the
     # mask plane's, not the point's (the Cornell back wall behind the tall block got too dark).
-    h_recv = frame.local(recv)[:, 2]
-    flat = float(np.ptp(h_recv)) <= 1e-3 * max(abs(frame.h_r), float(np.ptp(frame.local(np.concatenate(
-        [b.reshape(-1, 3) for b in blockers]))[:, 2])), 1e-12)
+    depth_scale = max(abs(frame.h_r), max(float(np.ptp(lc[..., 2])) for lc in local), 1e-12)
+    flat = float(np.ptp(frame.local(recv)[:, 2])) <= 1e-3 * depth_scale
     layer_of, layer_h, layer_tris, layer_slab = [], [], [], []
     for i, lc in enumerate(local):
         hs = None if layers is None or layers[i] is None else np.sort(np.asarray(layers[i], dtype=np.float64))
@@ -407,10 +406,10 @@ def shadow_mask(frame: Frame, source: Source, recv_poly: np.ndarray, recv_nv: in
             # Outside the silhouette seen from the source centre, the union of the slabs hides
             # at least as much of the source as any one of them: beside a block standing on the
             # receiver its top hides part of the source from points whose nearest silhouette
-            # edge is the foot, where the blend reads a sharp plane. (Inside, next to the
-            # block's walls, a flattened slab over-darkens: 0.26 against 0.03 of visibility.)
-            # Measured on the Cornell floor against ray-traced visibility: penumbra error
-            # 0.075 -> 0.029, bias +0.049 -> 0.00.
+            # edge is the foot, where the blend reads a sharp plane. Measured on the Cornell
+            # floor against ray-traced visibility in penumbra: mean error 0.086 -> 0.040, bias
+            # +0.033 -> -0.025. (Inside the silhouette, next to a block's walls, a flattened
+            # slab over-darkens: 0.02-0.14 where 0.26-0.29 of the light is visible.)
             s_vis = np.stack([res_vis[j] for j in slabs])
             pick = np.argmin(s_vis, axis=0)
             s_min = np.take_along_axis(s_vis, pick[None], axis=0)[0]
