@@ -9,10 +9,9 @@ can (:mod:`.energy`).
 """
 from __future__ import annotations
 
-import dataclasses
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -292,4 +291,4 @@ def direct_light(sol: Solution) -> Solution:
     dirl = sol.prepared.directional
     _iterate(state, Links(), dirl, np.inf, 1)                       # B = exitance, pulled up
     _iterate(state, sol.links, dirl, np.inf, 1, sol.textures)
-    return dataclasses.replace(sol, b=state.b, b_samples=state.b_samples, _corner=None)
+    return replace(sol, b=state.b, b_samples=state.b_samples, _corner=None)

@@ -51,7 +51,7 @@ from ...prepare.hierarchy import CLUSTER, Hierarchy
 from ...prepare.lights import Directional
 from .blockers import clip_triangles, select_blockers, shaft_patches
 from .cost import fft_cost_constant, predicted_seconds
-from .mask import Source, make_frame, polygon_triangles, source_extent
+from .mask import Source, make_frame, polygon_triangles, source_extent, view_direction
 
 REASONS = ("energy below eps", "receiver small", "no blockers", "shadow smooth",
            "penumbra error over E_max", "over t_max", "receiver oblique")
@@ -273,12 +273,7 @@ class Decider:
             return None, R_NONE
         src = self.source_of(e)
         frame = make_frame(src, poly, nv)
-        if src.distant:
-            view = frame.axes[2]
-        else:
-            view = poly[:nv].mean(axis=0) - np.asarray(src.centre, dtype=np.float64)
-            view = view / max(float(np.linalg.norm(view)), 1e-300)
-        if abs(float(view @ rnormal[0])) < MIN_FACING_COS:
+        if abs(float(view_direction(src, poly, nv) @ rnormal[0])) < MIN_FACING_COS:
             return None, R_OBLIQUE
         if not src.distant and src.normal is None:
             # A cluster source: blockers lie beyond its deepest point along the main direction.

@@ -105,21 +105,24 @@ def _basis(d: np.ndarray) -> np.ndarray:
     return np.stack([e1, e2, d])
 
 
-def make_frame(source: Source, recv_poly: np.ndarray, recv_nv: int) -> Frame:
-    rc = recv_poly[:recv_nv].mean(axis=0)
+def view_direction(source: Source, recv_poly: np.ndarray, recv_nv: int) -> np.ndarray:
+    """(3,) unit direction from the source centre to the receiver centre (a distant light: its
+    direction of travel)."""
     if source.distant:
         d = np.asarray(source.direction, dtype=np.float64)
-        d = d / np.linalg.norm(d)
-        fr = Frame(rc, _basis(d), True, 0.0)
-        h = fr.local(recv_poly[:recv_nv])[:, 2]
-        fr.h_r = float(0.5 * (h.min() + h.max()))
-        return fr
-    o = np.asarray(source.centre, dtype=np.float64)
-    d = rc - o
-    d = d / np.linalg.norm(d)
-    if source.normal is not None:
-        d = _parallel_direction(d, np.asarray(source.normal, dtype=np.float64), _recv_normal(recv_poly[:recv_nv]))
-    fr = Frame(o, _basis(d), False, 1.0)
+    else:
+        d = recv_poly[:recv_nv].mean(axis=0) - np.asarray(source.centre, dtype=np.float64)
+    return d / np.linalg.norm(d)
+
+
+def make_frame(source: Source, recv_poly: np.ndarray, recv_nv: int) -> Frame:
+    d = view_direction(source, recv_poly, recv_nv)
+    if source.distant:
+        fr = Frame(recv_poly[:recv_nv].mean(axis=0), _basis(d), True, 0.0)
+    else:
+        if source.normal is not None:
+            d = _parallel_direction(d, np.asarray(source.normal, dtype=np.float64), _recv_normal(recv_poly[:recv_nv]))
+        fr = Frame(np.asarray(source.centre, dtype=np.float64), _basis(d), False, 1.0)
     h = fr.local(recv_poly[:recv_nv])[:, 2]
     fr.h_r = float(0.5 * (h.min() + h.max()))
     return fr
@@ -279,9 +282,9 @@ def shadow_mask(frame: Frame, source: Source, recv_poly: np.ndarray, recv_nv: in
         if len(hs) > 1 and flat:
             cuts = np.concatenate([[-np.inf], 0.5 * (hs[1:] + hs[:-1]), [np.inf]])
             for hj, lo_, hi_ in zip(hs, cuts[:-1], cuts[1:]):
-                planes = [[0.0, 0.0, 1.0, lo_], [0.0, 0.0, -1.0, -hi_]]
-                planes = np.array([pl for pl in planes if np.isfinite(pl[3])]).reshape(-1, 4)
-                part = clip_triangles(np.ascontiguousarray(lc), planes)[0] if len(planes) else lc
+                bounds = [[0.0, 0.0, 1.0, lo_], [0.0, 0.0, -1.0, -hi_]]     # lo <= depth <= hi
+                part = clip_triangles(np.ascontiguousarray(lc),
+                                      np.array([b for b in bounds if np.isfinite(b[3])]))[0]
                 if len(part):
                     layer_of.append(i)
                     layer_h.append(hj)
