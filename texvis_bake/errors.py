@@ -43,3 +43,8 @@ class LimitError(TexvisError):
 
 class BakeError(TexvisError):
     """A bake-stage product could not be made (for example the lightmap atlas does not fit)."""
+
+
+class EvaluationError(TexvisError):
+    """A check against a reference could not give a meaningful figure (for example the reference
+    image is black where the preview is lit)."""

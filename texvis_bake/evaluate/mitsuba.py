@@ -9,17 +9,34 @@ preview's linear values (``albedo x lightmap + emission``); both images are aver
 ``block`` x ``block`` pixels first so Mitsuba's sampling noise does not dominate. Written: the
 two images, their difference and the figures.
 
-Mitsuba is optional (``pip install texvis-bake[mitsuba]``); ``scalar_rgb`` is used, or
-``llvm_ad_rgb`` when ``DRJIT_LIBLLVM_PATH`` points at an LLVM (Debian:
-``/usr/lib/x86_64-linux-gnu/libLLVM.so.19.1`` from libllvm19).
+Both images obey one visibility rule: single-sided surfaces are culled from behind for the camera
+(a camera outside a room sees in through its walls, as in the preview); for light they stay
+opaque, as for the solver. Mitsuba gets this from a small integrator that moves each camera ray
+past the backs of single-sided surfaces before the ``path`` integrator takes it.
+
+Mitsuba is optional (``pip install texvis-bake[mitsuba]``). ``llvm_ad_rgb`` is used when an LLVM
+library is found (``DRJIT_LIBLLVM_PATH``, or Debian's ``libllvm19`` at its usual path), else
+``scalar_rgb``.
 """
 from __future__ import annotations
 
 import math
 import os
+import time
 from pathlib import Path
 
 import numpy as np
+
+from ..errors import EvaluationError
+
+# Debian / Ubuntu paths of LLVM 19 (package libllvm19); drjit's LLVM backend needs a recent one.
+_LLVM_PATHS = ("/usr/lib/x86_64-linux-gnu/libLLVM.so.19.1", "/usr/lib/aarch64-linux-gnu/libLLVM.so.19.1",
+               "/usr/lib/llvm-19/lib/libLLVM.so.19.1", "/usr/lib/x86_64-linux-gnu/libLLVM-19.so")
+# Most single-sided backs one camera ray is moved past (walls in front of walls).
+_MAX_CULLED = 8
+# Blocks darker than this fraction of display white in the reference are not compared.
+LIT_FRACTION = 0.02
+
 
 def available() -> str | None:
     """None when Mitsuba can be used, else why not."""
@@ -31,19 +48,58 @@ def available() -> str | None:
 
 
 def _mitsuba():
+    if not os.environ.get("DRJIT_LIBLLVM_PATH"):
+        found = next((p for p in _LLVM_PATHS if os.path.exists(p)), None)
+        if found:
+            os.environ["DRJIT_LIBLLVM_PATH"] = found
     import mitsuba as mi
 
-    variant = "llvm_ad_rgb" if os.environ.get("DRJIT_LIBLLVM_PATH") else "scalar_rgb"
     if mi.variant() is None:
         try:
-            mi.set_variant(variant)
+            mi.set_variant("llvm_ad_rgb" if os.environ.get("DRJIT_LIBLLVM_PATH") else "scalar_rgb")
         except Exception:
             mi.set_variant("scalar_rgb")
     return mi
 
 
-def mitsuba_scene(scene, view, size: tuple[int, int], spp: int, max_depth: int = 64):
-    """A Mitsuba scene of ``scene`` (Y up, like the preview) seen by ``view``."""
+def _culling_integrator(mi, inner):
+    """A ``SamplingIntegrator`` that moves each camera ray past the backs of single-sided
+    surfaces (BSDFs without a back side) and hands it to ``inner``."""
+    import drjit as dr
+
+    scalar = mi.variant().startswith("scalar")
+
+    class CullBacks(mi.SamplingIntegrator):
+        def __init__(self):
+            super().__init__(mi.Properties())
+
+        def sample(self, scene, sampler, ray, medium=None, active=True):
+            ray = mi.Ray3f(ray)
+            for _ in range(_MAX_CULLED):
+                si = scene.ray_intersect(ray, active)
+                if scalar:
+                    if not si.is_valid() or dr.dot(si.n, ray.d) <= 0 or \
+                            mi.has_flag(si.bsdf().flags(), mi.BSDFFlags.BackSide):
+                        break
+                    ray.o = si.spawn_ray(ray.d).o
+                    continue
+                back = active & si.is_valid() & (dr.dot(si.n, ray.d) > 0)
+                back &= ~mi.has_flag(si.bsdf().flags(), mi.BSDFFlags.BackSide)
+                ray.o = dr.select(back, si.spawn_ray(ray.d).o, ray.o)
+            return inner.sample(scene, sampler, ray, medium, active)
+
+        def aov_names(self):
+            return []
+
+        def to_string(self):
+            return "CullBacks[inner=path]"
+
+    return CullBacks()
+
+
+def mitsuba_scene(scene, view, size: tuple[int, int], spp: int, max_depth: int = 64, cull_backs: bool = True):
+    """A Mitsuba scene of ``scene`` (Y up, like the preview) seen by ``view``; ``cull_backs``:
+    camera rays pass the backs of single-sided surfaces (the preview's rule)."""
     mi = _mitsuba()
     from ..scene import y_up_rotation
 
@@ -84,8 +140,9 @@ def mitsuba_scene(scene, view, size: tuple[int, int], spp: int, max_depth: int =
                                                          up=[float(x) for x in up]),
               "film": {"type": "hdrfilm", "width": int(w), "height": int(h), "rfilter": {"type": "box"}},
               "sampler": {"type": "independent", "sample_count": int(spp)}}
-    return mi.load_dict({"type": "scene", "integrator": {"type": "path", "max_depth": max_depth, "rr_depth": 8},
-                         "sensor": sensor, **objs})
+    path = {"type": "path", "max_depth": max_depth, "rr_depth": 8}
+    integrator = _culling_integrator(mi, mi.load_dict(path)) if cull_backs else path
+    return mi.load_dict({"type": "scene", "integrator": integrator, "sensor": sensor, **objs})
 
 
 def _blocks(img: np.ndarray, b: int) -> np.ndarray:
@@ -97,14 +154,18 @@ def compare(scene_path: str | Path, baked_path: str | Path, out_dir: str | Path,
             size: tuple[int, int] = (128, 128), spp: int = 1024, block: int = 4, seed: int = 1) -> dict:
     """Render ``scene_path`` with Mitsuba and ``baked_path`` with the preview; write
     ``mitsuba.png``, ``preview.png``, ``difference.png`` (|a - r| / r, 0..20 % as black..white)
-    into ``out_dir`` and return the figures: ``mean_relative_error`` (mean over lit blocks of
-    |preview - mitsuba| / mitsuba), ``relative_mean_abs_error`` (sum |a - r| / sum r)."""
+    and ``side_by_side.png`` (preview | Mitsuba | difference) into ``out_dir`` and return the
+    figures over the blocks the reference shows lit (> 2 % of display white):
+    ``mean_relative_error`` (mean |a - r| / r), ``median_relative_error``,
+    ``relative_mean_abs_error`` (sum |a - r| / sum r), ``bias`` (sum a / sum r - 1),
+    ``ratio_p10`` / ``ratio_p90`` (percentiles of a / r) and ``outside_half_double`` (share of
+    blocks with a / r outside 0.5..2). Raises :class:`EvaluationError` when Mitsuba's image has
+    no lit block (a camera that sees nothing lit gives no figure, never a NaN)."""
     from ..io import read_scene
     from ..io.images import write_png
     from ..preview.camera import choose_view
     from ..preview.load import load_preview
     from ..preview.render import render
-    from ..solve.exposure import luminance
 
     mi = _mitsuba()
     out = Path(out_dir)
@@ -114,23 +175,45 @@ def compare(scene_path: str | Path, baked_path: str | Path, out_dir: str | Path,
     ours = render(asset, view, size)
     scene = read_scene(scene_path)
     white = asset.display_white_w_m2
-    import time
-
     t0 = time.perf_counter()
     radiance = np.array(mi.render(mitsuba_scene(scene, view, size, spp), seed=seed), dtype=np.float64)[..., :3]
     seconds = time.perf_counter() - t0
     theirs = radiance * math.pi / white
-    a, r = luminance(_blocks(ours, block)), luminance(_blocks(theirs, block))
-    lit = r > 0.02                    # blocks brighter than 2 % of display white
-    rel = np.abs(a - r)[lit] / r[lit]
+    figures = compare_images(ours, theirs, block)
     write_png(out / "mitsuba.png", theirs, 1.0, overwrite=True, attrs={})
     write_png(out / "preview.png", ours, 1.0, overwrite=True, attrs={})
-    diff = np.zeros_like(r)
-    diff[lit] = np.abs(a - r)[lit] / r[lit]
-    write_png(out / "difference.png", np.repeat(np.clip(diff / 0.2, 0, 1)[..., None], 3, axis=2), 1.0,
-              overwrite=True, attrs={})
-    return {"mean_relative_error": float(rel.mean()), "median_relative_error": float(np.median(rel)),
-            "relative_mean_abs_error": float(np.abs(a - r)[lit].sum() / r[lit].sum()),
-            "lit_blocks": int(lit.sum()), "size": list(size), "block": block, "spp": spp,
+    diff = np.repeat(np.clip(figures.pop("relative_error_blocks") / 0.2, 0, 1)[..., None], 3, axis=2)
+    write_png(out / "difference.png", diff, 1.0, overwrite=True, attrs={})
+    big = np.kron(diff, np.ones((block, block, 1)))
+    pad = np.zeros((ours.shape[0], ours.shape[1], 3))
+    pad[:big.shape[0], :big.shape[1]] = big
+    write_png(out / "side_by_side.png", np.concatenate([ours, theirs, pad], axis=1), 1.0, overwrite=True, attrs={})
+    if figures["lit_blocks"] == 0:
+        raise EvaluationError(f"Mitsuba's image of {scene_path} from camera {view.name} has no block brighter "
+                              f"than {LIT_FRACTION:.0%} of display white (mean {float(theirs.mean()):.3g}): "
+                              "the camera sees nothing lit; images in " + str(out))
+    return {**figures, "size": list(size), "block": block, "spp": spp,
             "mitsuba_seconds": seconds, "variant": mi.variant(), "camera": view.name,
-            "files": [str(out / n) for n in ("mitsuba.png", "preview.png", "difference.png")]}
+            "files": [str(out / n) for n in ("mitsuba.png", "preview.png", "difference.png", "side_by_side.png")]}
+
+
+def compare_images(ours: np.ndarray, theirs: np.ndarray, block: int) -> dict:
+    """Figures of ``ours`` against the reference ``theirs`` ((h,w,3), display units) over
+    ``block`` x ``block`` means of luminance, on the blocks the reference shows lit; also
+    ``relative_error_blocks`` (the per-block |a - r| / r image, 0 where unlit)."""
+    from ..solve.exposure import luminance
+
+    a, r = luminance(_blocks(ours, block)), luminance(_blocks(theirs, block))
+    lit = r > LIT_FRACTION
+    err = np.zeros_like(r)
+    err[lit] = np.abs(a - r)[lit] / r[lit]
+    fig = {"lit_blocks": int(lit.sum()), "blocks": int(r.size), "relative_error_blocks": err}
+    if not np.any(lit):
+        return fig | {k: None for k in ("mean_relative_error", "median_relative_error", "relative_mean_abs_error",
+                                        "bias", "ratio_p10", "ratio_p90", "outside_half_double")}
+    ratio = a[lit] / r[lit]
+    return fig | {"mean_relative_error": float(err[lit].mean()), "median_relative_error": float(np.median(err[lit])),
+                  "relative_mean_abs_error": float(np.abs(a - r)[lit].sum() / r[lit].sum()),
+                  "bias": float(a[lit].sum() / r[lit].sum() - 1.0),
+                  "ratio_p10": float(np.percentile(ratio, 10)), "ratio_p90": float(np.percentile(ratio, 90)),
+                  "outside_half_double": float(np.mean((ratio < 0.5) | (ratio > 2.0)))}
