@@ -71,11 +71,19 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--reference-samples", type=int, default=1024, help="paths per reference point (default 1024)")
     sw.add_argument("--methods", default="convolution,plain", help="convolution, plain or both (default)")
     sw.add_argument("--overwrite", action="store_true", help="replace existing sweep files")
-    bench.add_argument("name", choices=["solve", "conv-link", "shadows", "atlas"],
+    bench.add_argument("name", choices=["solve", "conv-link", "shadows", "atlas", "scenes"],
                        help="solve: scaling on generated rooms; conv-link: one 256^2 convolution link; "
                             "shadows: office with/without convolution links against a reference; "
                             "atlas: lightmap atlas + texels + files, cold and cached "
-                            "(--sizes in triangles, default 20000,70000)")
+                            "(--sizes in triangles, default 20000,70000); scenes: real scenes, one fresh "
+                            "process each, against Mitsuba (default: the shared interiors)")
+    bench.add_argument("paths", nargs="*", help="scenes: the scene files (default: ../shared/scenes interiors)")
+    bench.add_argument("--quality", default="medium", help="scenes: the quality to bake at (default medium)")
+    bench.add_argument("--scaling", action="store_true", help="scenes: also decimated to 25k-200k triangles, "
+                       "with the growth exponent")
+    bench.add_argument("--mitsuba-spp", type=int, default=1024, help="scenes: Mitsuba samples per pixel")
+    bench.add_argument("--no-mitsuba", action="store_true", help="scenes: skip the Mitsuba check")
+    bench.add_argument("-o", "--output", default=None, help="scenes: output directory (default out/bench_scenes)")
     bench.add_argument("--sizes", default=None, help="polygon counts (solve; default "
                        "1000,4000,16000,64000) or triangle counts (atlas; default 20000,70000)")
     bench.add_argument("--repeat", type=int, default=1, help="runs per size (median reported)")
@@ -163,6 +171,11 @@ def main(argv: list[str] | None = None) -> int:
                 for name in ("office", "occluder"):
                     shadows.print_shadows(shadows.shadows(name))
                 return 0
+            if args.name == "scenes":
+                from .bench import scenes
+
+                return scenes.main(args.paths, args.output, args.quality, args.scaling, args.mitsuba_spp,
+                                   not args.no_mitsuba)
             if args.name == "atlas":
                 from .bench import atlas
 

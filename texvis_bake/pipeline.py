@@ -43,8 +43,10 @@ def _lightmap_paths(job: BakeJob, out: Path) -> tuple[Path, bool]:
     return out.parent / f"{out.stem}_lightmap.exr", True
 
 
-def run_bake(job: BakeJob, progress: Progress | None = None) -> BakeResult:
-    """Run one bake job; raises TexvisError subclasses on bad input or output."""
+def run_bake(job: BakeJob, progress: Progress | None = None, scene=None) -> BakeResult:
+    """Run one bake job; raises TexvisError subclasses on bad input or output. ``scene``: an
+    already loaded :class:`~texvis_bake.scene.Scene` to bake instead of reading ``job.scene``
+    (which still names the input in the report; used by the benchmarks for decimated scenes)."""
     progress = progress or Progress(False)
     if not job.scene:
         raise ConfigError("no scene given")
@@ -70,7 +72,8 @@ def run_bake(job: BakeJob, progress: Progress | None = None) -> BakeResult:
     budget = Budget(job.solver.time_limit, job.solver.max_memory)
     t0 = time.perf_counter()
     progress.update("loading", force=True)
-    scene = read_scene(job.scene, job.load)
+    if scene is None:
+        scene = read_scene(job.scene, job.load)
     times["load"] = time.perf_counter() - t0
     budget.check("loading the scene")
     if not scene.has_light() and not job.load.allow_no_lights:

@@ -66,10 +66,13 @@ def build_report(*, job, scene, prepared, solution, times: dict, output: str) ->
             "energy_normalisation": ({"seconds": solution.stats.seconds_normalisation,
                                       **solution.stats.normalisation}
                                      if solution.stats.normalisation else "disabled"),
+            "receiver_balance": solution.stats.receiver_balance,
         },
         "effects": _effects(solution),
         "memory": {"peak_rss_mib": peak_memory_mb(),
-                   "node_table_mib": prepared.hierarchy.nodes.nbytes() / 2 ** 20},
+                   "node_table_mib": prepared.hierarchy.nodes.nbytes() / 2 ** 20,
+                   "links_mib": solution.links.nbytes() / 2 ** 20,
+                   "bytes_per_link": solution.links.nbytes() / max(len(solution.links), 1)},
         "notes": scene.notes,
     })
 

@@ -11,6 +11,7 @@ from .hierarchy import Hierarchy, build_hierarchy
 from .lights import Directional
 from .patches import build_patches
 from .raytrace import RayScene
+from .sides import probe_escape
 
 
 @dataclass
@@ -28,9 +29,10 @@ class Prepared:
 def prepare(scene: Scene, threads: int = 0) -> Prepared:
     t0 = time.perf_counter()
     patches = build_patches(scene)
+    rays = RayScene(scene.triangle_vertices(), threads=threads)
+    patches.escape = probe_escape(patches, rays)
     h = build_hierarchy(patches)
     h.diagonal_m = scene.diagonal() or 1.0
-    rays = RayScene(scene.triangle_vertices(), threads=threads)
     dl = scene.directional
     dirl = Directional(np.asarray(dl.direction).reshape(-1, 3), np.asarray(dl.irradiance_w_m2).reshape(-1, 3),
                        np.asarray(dl.half_angle_rad).reshape(-1))

@@ -30,7 +30,8 @@ class Patches:
     piece of one object); smooth_group (p,) int64; is_back (p,) bool
     tri_front (t,) int64 / tri_back (t,) int64 (-1 if single-sided): patch of each scene triangle
     tri_corner (t,3) int8: which patch corner each triangle corner is (quads: 0..3)
-    welded (n,) int64: a vertex id shared by coincident vertices (adjacency)
+    escape (p,) float64 or None: fraction of probe rays from the patch's front that leave the
+    scene without hitting anything (:func:`texvis_bake.prepare.sides.probe_escape`)
     """
 
     verts: np.ndarray
@@ -46,6 +47,7 @@ class Patches:
     tri_front: np.ndarray
     tri_back: np.ndarray
     tri_corner: np.ndarray
+    escape: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.area)
@@ -62,7 +64,21 @@ class Patches:
         return Patches(self.verts[order], self.nverts[order], self.normal[order], self.area[order],
                        self.reflectance[order], self.exitance[order], self.object[order],
                        self.component[order], self.smooth_group[order], self.is_back[order],
-                       remap(self.tri_front), remap(self.tri_back), self.tri_corner)
+                       remap(self.tri_front), remap(self.tri_back), self.tri_corner,
+                       None if self.escape is None else self.escape[order])
+
+    def shown_back(self, tri: np.ndarray) -> np.ndarray:
+        """(k,) bool for scene triangles ``tri``: the side a single lightmap texel shows is the
+        back patch. A double-sided triangle has one texel for both sides; it shows the side
+        that faces into the scene (fewer probe rays escape from it: the inside of a room whose
+        walls were modelled facing out), the front where they tie."""
+        tri = np.asarray(tri, dtype=np.int64)
+        back = self.tri_back[tri]
+        out = back >= 0
+        if self.escape is None or not np.any(out):
+            return np.zeros(len(tri), dtype=bool)
+        out[out] = self.escape[back[out]] < self.escape[self.tri_front[tri[out]]]
+        return out
 
 
 def polygon_area_normal(verts: np.ndarray, nverts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

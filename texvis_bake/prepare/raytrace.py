@@ -171,3 +171,46 @@ def _compact_segments(origins, targets, mask, shift, eps):
         idx[k] = i
         k += 1
     return o[:k], d[:k], t[:k], idx[:k]
+
+
+@njit(cache=True, parallel=True)
+def hemisphere_rays(verts, nverts, normal, leaves, side, jitter, eps):
+    """Origins and directions (k*side^2, 3) of cosine-distributed rays, stratified side x side
+    in direction, leaving each polygon ``leaves[i]`` of ``verts`` (m,4,3) / ``nverts`` (m,) /
+    ``normal`` (m,3) from jittered points (``jitter`` (k, side^2, 4) in [0,1)), ``eps`` m off it."""
+    k = leaves.shape[0]
+    m = side * side
+    origins = np.empty((k * m, 3))
+    dirs = np.empty((k * m, 3))
+    for i in prange(k):
+        e = leaves[i]
+        nx, ny, nz = normal[e, 0], normal[e, 1], normal[e, 2]
+        if abs(nx) < 0.9:
+            ax, ay, az = 1.0, 0.0, 0.0
+        else:
+            ax, ay, az = 0.0, 1.0, 0.0
+        t1x, t1y, t1z = ny * az - nz * ay, nz * ax - nx * az, nx * ay - ny * ax
+        ln = np.sqrt(t1x * t1x + t1y * t1y + t1z * t1z)
+        t1x, t1y, t1z = t1x / ln, t1y / ln, t1z / ln
+        t2x, t2y, t2z = ny * t1z - nz * t1y, nz * t1x - nx * t1z, nx * t1y - ny * t1x
+        v = verts[e]
+        for j in range(m):
+            u1 = (j // side + jitter[i, j, 0]) / side
+            u2 = (j % side + jitter[i, j, 1]) / side
+            r = np.sqrt(u1)
+            c, sn = r * np.cos(2 * np.pi * u2), r * np.sin(2 * np.pi * u2)
+            z = np.sqrt(max(1.0 - u1, 0.0))
+            row = i * m + j
+            dirs[row, 0] = c * t1x + sn * t2x + z * nx
+            dirs[row, 1] = c * t1y + sn * t2y + z * ny
+            dirs[row, 2] = c * t1z + sn * t2z + z * nz
+            a, b = jitter[i, j, 2], jitter[i, j, 3]
+            for d in range(3):
+                if nverts[e] == 3:
+                    sa = np.sqrt(a)
+                    x = (1 - sa) * v[0, d] + sa * (1 - b) * v[1, d] + sa * b * v[2, d]
+                else:
+                    x = ((1 - a) * (1 - b) * v[0, d] + a * (1 - b) * v[1, d] + a * b * v[2, d]
+                         + (1 - a) * b * v[3, d])
+                origins[row, d] = x + eps * normal[e, d]
+    return origins, dirs

@@ -25,11 +25,12 @@ longer create or destroy light (office sample at medium: rel. RMSE 0.110 -> 0.09
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 from ..prepare.directions import DIRS
 from ..prepare.hierarchy import CLUSTER, Hierarchy
 from .gather import PUSH
+from ..prepare.raytrace import hemisphere_rays
 
 OPENNESS_RAYS = 16      # per leaf element (4 x 4 stratified) ...
 EMITTER_RAYS = 256      # ... and per emitting leaf (16 x 16): emitters carry most of the power
@@ -37,10 +38,12 @@ SIGNIFICANCE = 2.0      # standard errors of the openness estimate a patch must 
 CLUSTER_SHARE = 0.02    # share of its light a cluster's own links carry to merge its patches
 
 
-def receiver_response(h: Hierarchy, reflecting_only: bool = False) -> tuple[np.ndarray, np.ndarray]:
+def receiver_response(h: Hierarchy, reflecting_only: bool = False,
+                      gain: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(r (n,4), R (n_cluster_ids,26)): power (W) the leaves below a node take in per W/m^2 of
     irradiance at each of its samples (element) or in each direction bin (cluster).
-    ``reflecting_only``: black leaves (rho = 0: a lamp inside a cluster receiver) take nothing."""
+    ``reflecting_only``: black leaves (rho = 0: a lamp inside a cluster receiver) take nothing;
+    ``gain`` (n,): the receiver balance of each leaf (gather.receiver_balance)."""
     nd = h.nodes
     n = nd.n
     r = np.zeros((n, 4))
@@ -50,6 +53,8 @@ def receiver_response(h: Hierarchy, reflecting_only: bool = False) -> tuple[np.n
     if reflecting_only:
         leaf &= nd.rho[:n].max(axis=1) > 0
     r[leaf] = nd.area[:n][leaf, None] * nd.sample_w[:n][leaf]
+    if gain is not None and len(gain) == n:
+        r[leaf] *= gain[leaf, None]
     depth = nd.depth[:n]
     kind = nd.kind[:n]
     split = (nd.n_children[:n] == 4) & (kind != CLUSTER)
@@ -119,7 +124,7 @@ def _reads(h: Hierarchy, emit: np.ndarray, ew: np.ndarray | None):
     return link, node, weight
 
 
-def _all_reads(h: Hierarchy, links, textures=None, reflecting_only: bool = False):
+def _all_reads(h: Hierarchy, links, textures=None, reflecting_only: bool = False, gain=None):
     """Standard links (as the gather reads them) followed by convolution links (their source's
     mean), with their current power (scales included; ``reflecting_only``: the power onto
     reflecting leaves only): (emit (L+C,), number of standard links, and per read of a node:
@@ -136,7 +141,7 @@ def _all_reads(h: Hierarchy, links, textures=None, reflecting_only: bool = False
     link = np.concatenate([std[0], conv[0] + n_std])
     node = np.concatenate([std[1], conv[1]])
     weight = np.concatenate([std[2], conv[2]])
-    power = np.concatenate([link_power(h, links, receiver_response(h, reflecting_only)), t_pow])
+    power = np.concatenate([link_power(h, links, receiver_response(h, reflecting_only, gain)), t_pow])
     coef = weight * power[link] / np.maximum(h.nodes.area[node], 1e-300)
     return np.concatenate([links.emit, t_emit]), n_std, link, node, weight, coef
 
@@ -176,70 +181,32 @@ def _down(h: Hierarchy, per_area: np.ndarray) -> np.ndarray:
 def leaf_out_fraction(h: Hierarchy, links, textures=None) -> np.ndarray:
     """(n,) for every leaf element the fraction of its power its links deliver (see module
     docstring); 0 on other nodes."""
-    _, _, _, node, _, coef = _all_reads(h, links, textures)
+    _, _, _, node, _, coef = _all_reads(h, links, textures, gain=getattr(links, "leaf_gain", None))
     return _down(h, np.bincount(node, coef, h.nodes.n))
 
 
-@njit(cache=True, parallel=True)
-def _hemisphere_rays(verts, nverts, normal, leaves, side, jitter, eps):
-    """Origins and directions (k*side^2, 3) of cosine-distributed rays, stratified side x side
-    in direction, leaving each leaf from jittered points (``jitter`` (k, side^2, 4) in [0,1))."""
-    k = leaves.shape[0]
-    m = side * side
-    origins = np.empty((k * m, 3))
-    dirs = np.empty((k * m, 3))
-    for i in prange(k):
-        e = leaves[i]
-        nx, ny, nz = normal[e, 0], normal[e, 1], normal[e, 2]
-        if abs(nx) < 0.9:
-            ax, ay, az = 1.0, 0.0, 0.0
-        else:
-            ax, ay, az = 0.0, 1.0, 0.0
-        t1x, t1y, t1z = ny * az - nz * ay, nz * ax - nx * az, nx * ay - ny * ax
-        ln = np.sqrt(t1x * t1x + t1y * t1y + t1z * t1z)
-        t1x, t1y, t1z = t1x / ln, t1y / ln, t1z / ln
-        t2x, t2y, t2z = ny * t1z - nz * t1y, nz * t1x - nx * t1z, nx * t1y - ny * t1x
-        v = verts[e]
-        for j in range(m):
-            u1 = (j // side + jitter[i, j, 0]) / side
-            u2 = (j % side + jitter[i, j, 1]) / side
-            r = np.sqrt(u1)
-            c, sn = r * np.cos(2 * np.pi * u2), r * np.sin(2 * np.pi * u2)
-            z = np.sqrt(max(1.0 - u1, 0.0))
-            row = i * m + j
-            dirs[row, 0] = c * t1x + sn * t2x + z * nx
-            dirs[row, 1] = c * t1y + sn * t2y + z * ny
-            dirs[row, 2] = c * t1z + sn * t2z + z * nz
-            a, b = jitter[i, j, 2], jitter[i, j, 3]
-            for d in range(3):
-                if nverts[e] == 3:
-                    sa = np.sqrt(a)
-                    x = (1 - sa) * v[0, d] + sa * (1 - b) * v[1, d] + sa * b * v[2, d]
-                else:
-                    x = ((1 - a) * (1 - b) * v[0, d] + a * (1 - b) * v[1, d] + a * b * v[2, d]
-                         + (1 - a) * b * v[3, d])
-                origins[row, d] = x + eps * normal[e, d]
-    return origins, dirs
-
-
-def leaf_openness(prepared, leaves: np.ndarray, n_rays: int = OPENNESS_RAYS, seed: int = 0) -> np.ndarray:
+def leaf_openness(prepared, leaves: np.ndarray, n_rays: int = OPENNESS_RAYS, seed: int = 0,
+                  with_hits: bool = False):
     """(k,) for each leaf element the fraction of ``n_rays`` cosine-distributed rays (stratified
     in direction, from jittered points on the element) that reach the front of a surface that
-    reflects (a back face of a single-sided surface, a black one or the sky: lost)."""
+    reflects (a back face of a single-sided surface, a black one or the sky: lost).
+    ``with_hits``: also (k,) the fraction that reach any side a patch has (reflecting, black or
+    emitting: what links can bring light from), as a second array."""
     h = prepared.hierarchy
     nd = h.nodes
     k = len(leaves)
     if k == 0:
-        return np.zeros(0)
+        return (np.zeros(0), np.zeros(0)) if with_hits else np.zeros(0)
     side = max(int(round(np.sqrt(n_rays))), 1)
     jitter = np.random.default_rng(seed).random((k, side * side, 4))
     n = nd.n
-    origins, dirs = _hemisphere_rays(nd.verts[:n], nd.nverts[:n], nd.normal[:n],
-                                     np.ascontiguousarray(leaves, dtype=np.int64), side, jitter,
-                                     prepared.rays.epsilon_m)
+    origins, dirs = hemisphere_rays(nd.verts[:n], nd.nverts[:n], nd.normal[:n],
+                                    np.ascontiguousarray(leaves, dtype=np.int64), side, jitter,
+                                    prepared.rays.epsilon_m)
     prim, _, _, _ = prepared.rays.intersect(origins, dirs)
     hit = np.nonzero(prim >= 0)[0]
     reached = np.zeros(len(prim), dtype=bool)
+    any_side = np.zeros(len(prim), dtype=bool)
     if len(hit):
         pt = h.patches
         tri = prim[hit]
@@ -247,22 +214,28 @@ def leaf_openness(prepared, leaves: np.ndarray, n_rays: int = OPENNESS_RAYS, see
         patch = np.where(front, pt.tri_front[tri], pt.tri_back[tri])
         reflects = np.concatenate([pt.reflectance.max(axis=1) > 0, [False]])
         reached[hit] = reflects[patch]          # patch -1 (no such side) reads the False
-    return reached.reshape(k, side * side).mean(axis=1)
+        any_side[hit] = patch >= 0
+    frac = reached.reshape(k, side * side).mean(axis=1)
+    if with_hits:
+        return frac, any_side.reshape(k, side * side).mean(axis=1)
+    return frac
 
 
-def trace_targets(prepared, leaves: np.ndarray, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
-    """(openness (k,), rays used (k,)) of leaf elements: EMITTER_RAYS for emitting leaves (their
-    light is most of what the balance counts, so their estimate must be the tightest),
-    OPENNESS_RAYS for the others."""
+def trace_targets(prepared, leaves: np.ndarray, seed: int = 0):
+    """(openness (k,), rays used (k,), hit fraction (k,)) of leaf elements: EMITTER_RAYS for
+    emitting leaves (their light is most of what the balance counts, so their estimate must be
+    the tightest), OPENNESS_RAYS for the others; the hit fraction is the share of the rays that
+    reach any side a patch has (see :func:`leaf_openness`)."""
     nd = prepared.hierarchy.nodes
     leaves = np.asarray(leaves, dtype=np.int64)
     emits = nd.exitance[leaves].max(axis=1) > 0
     target = np.zeros(len(leaves))
+    hits = np.zeros(len(leaves))
     rays = np.where(emits, EMITTER_RAYS, OPENNESS_RAYS)
     for sel, k, sd in ((emits, EMITTER_RAYS, seed + 7919), (~emits, OPENNESS_RAYS, seed)):
         if np.any(sel):
-            target[sel] = leaf_openness(prepared, leaves[sel], k, seed=sd)
-    return target, rays
+            target[sel], hits[sel] = leaf_openness(prepared, leaves[sel], k, seed=sd, with_hits=True)
+    return target, rays, hits
 
 
 @njit(cache=True)
@@ -329,7 +302,8 @@ def _proportional_scaling(scale, read_link, read_node, read_w, coef, reads, pare
 
 def normalise(h: Hierarchy, links, target: np.ndarray, textures=None,
               radiosity: np.ndarray | None = None, n_rays=OPENNESS_RAYS, iterations: int = 8,
-              clip: tuple[float, float] = (0.5, 2.0)) -> tuple[np.ndarray, np.ndarray, dict]:
+              clip: tuple[float, float] = (0.5, 2.0), gain: np.ndarray | None = None
+              ) -> tuple[np.ndarray, np.ndarray, dict]:
     """(scale of ``links`` (L,), scale of the convolution links (C,), stats): factors on the
     transfers so that every group of leaves sends out the ray-traced fraction ``target`` (n,)
     (given on leaves, from ``n_rays`` rays each: a number or (n,); see :func:`trace_targets`).
@@ -352,7 +326,7 @@ def normalise(h: Hierarchy, links, target: np.ndarray, textures=None,
     # reflecting leaves only: the target counts what reaches a reflecting surface, and light a
     # cluster link puts on a lamp inside its receiver is absorbed there (counted, it made the
     # ceilings of the generated rooms 3-8 % too dark: their lamps hang in ceiling clusters).
-    emit, n_std, read_link, read_node, read_w, coef = _all_reads(h, links, textures, reflecting_only=True)
+    emit, n_std, read_link, read_node, read_w, coef = _all_reads(h, links, textures, reflecting_only=True, gain=gain)
     scale = np.ones(len(emit))
     if len(emit) == 0 or not np.any(leaf):
         return scale[:n_std], scale[n_std:], {"leaves": int(leaf.sum())}

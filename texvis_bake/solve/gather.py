@@ -121,7 +121,7 @@ def gather(recv, emit, transfer, shape, emit_w, b_node, split_elem, first_child,
 @njit(cache=True)
 def push_pull(order, parent, kind, nverts, normal, child_index, is_leaf, area, sample_w, rho,
               exitance, irr, irr_dir, tex_irr, dirs, push, b_out, b_samples, b_max, b_min, irr_total,
-              dir_total):
+              dir_total, gain):
     """One push/pull sweep. ``order``: node ids sorted by depth (parents first);
     ``child_index``: which child of its parent each node is (0..3 for elements).
 
@@ -129,6 +129,8 @@ def push_pull(order, parent, kind, nverts, normal, child_index, is_leaf, area, s
     range ``b_max``/``b_min`` (n,) and ``irr_total`` (n,4,3), the irradiance field reaching each
     node from itself and its ancestors. ``tex_irr`` (n,3): mean irradiance a leaf receives through
     radiosity textures (convolution links); it adds to the leaf's mean, not to its smooth field.
+    Receiver balance (:func:`receiver_balance`): a leaf takes ``gain`` (n,) times the
+    irradiance its standard links bring.
     Returns the largest change of any leaf's radiosity.
     """
     n = order.shape[0]
@@ -183,7 +185,7 @@ def push_pull(order, parent, kind, nverts, normal, child_index, is_leaf, area, s
                 for k in range(4):
                     # The mean keeps the exact delivered energy; only the stored field (for
                     # display) is clamped where an interpolated field dips below zero.
-                    v = exitance[i, c] + rho[i, c] * irr_total[i, k, c]
+                    v = exitance[i, c] + rho[i, c] * gain[i] * irr_total[i, k, c]
                     b_samples[i, k, c] = max(v, 0.0)
                     mean += sample_w[i, k] * v
                 mean += rho[i, c] * tex_irr[i, c]
@@ -209,3 +211,30 @@ def push_pull(order, parent, kind, nverts, normal, child_index, is_leaf, area, s
             if b_min[i] < b_min[p]:
                 b_min[p] = b_min[i]
     return change
+
+
+# How far the links' form factor sum at a leaf may exceed 1 before it is scaled back: point
+# samples put it a few percent either side of the truth in ordinary scenes, and the energy
+# normalisation sets how much each patch sends; only beyond this slack is a leaf's intake cut.
+FORM_FACTOR_SLACK = 0.05
+# rho * (form factor sum) of any leaf stays below this: every sweep is then a contraction.
+CONTRACTION = 0.995
+
+
+def receiver_balance(f_std: np.ndarray, f_tex: np.ndarray, rho_max: np.ndarray) -> np.ndarray:
+    """(n,) gain of every leaf on the irradiance its standard links bring.
+
+    A point's form factors to everything it sees sum to at most 1. The links' sum at a leaf,
+    ``f_std`` (standard links, through every ancestor) + ``f_tex`` (convolution links), is off
+    by point-sampled form factors and visibility; between touching clusters of a dense interior
+    it reached 5-470, which creates light and, with high reflectance, made the iteration diverge.
+    Where it exceeds 1 + FORM_FACTOR_SLACK (or CONTRACTION / rho), the standard links' share is
+    scaled to fit (convolution links, exact shadows of direct light, are kept): each leaf then
+    gathers less than CONTRACTION / rho of the largest radiosity, so every sweep is a contraction
+    and the iteration converges."""
+    cap = np.minimum(1.0 + FORM_FACTOR_SLACK, CONTRACTION / np.maximum(rho_max, 1e-300))
+    room = np.maximum(cap - f_tex, 0.0)
+    gain = np.ones_like(f_std)
+    over = f_std > room
+    gain[over] = room[over] / f_std[over]
+    return gain

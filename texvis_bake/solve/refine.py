@@ -37,6 +37,11 @@ from .links import (VIS_DEFERRED, VIS_FULL, VIS_NONE, VIS_PARTIAL, blocker_candi
                     fine_means, geometric_terms, visibility)
 
 BATCH = 200_000
+# A cluster whose bounding box has a diagonal below 2 sqrt(area_min) is a leaf of refinement: its
+# members are smaller than the finest element the solution may have, so links stop at it and it
+# receives as a whole (its direction bins, pushed to its members by their normals); light
+# exchanged inside it is not simulated (counted in ``RefineStats.small_cluster_self``).
+CLUSTER_LEAF_DIAG2 = 4.0
 # Hint flag: an ancestor pair was a convolution candidate and was refused; children are not
 # re-tested (they are smaller, their shadows no sharper: the seed's top-down order).
 NO_CONV = 8
@@ -61,9 +66,18 @@ class Links:
     bin_w: np.ndarray = field(default_factory=lambda: np.zeros((0, 4), np.float32))
     # Energy normalisation factor on the transfer (solve.energy.normalise); None: all 1.
     scale: np.ndarray | None = None
+    # Receiver balance per node (gather.receiver_balance), set for the final link set of a
+    # pass; None: gain 1.
+    leaf_gain: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.recv)
+
+    def nbytes(self) -> int:
+        """Bytes held by the per-link arrays."""
+        arrays = [self.recv, self.emit, self.f, self.f_dev, self.f_hi, self.v, self.vis, self.ew, self.shape,
+                  self.bins, self.bin_w] + ([self.scale] if self.scale is not None else [])
+        return int(sum(a.nbytes for a in arrays))
 
     @staticmethod
     def concat(parts: list["Links"]) -> "Links":
@@ -102,6 +116,7 @@ class RefineStats:
     split_emitter: int = 0
     proven_visible: int = 0
     smooth_shadow_stops: int = 0
+    small_cluster_self: int = 0
 
 
 @dataclass
@@ -180,7 +195,9 @@ class Refiner:
         ok = nodes >= 0
         n = nodes[ok]
         clus = nd.kind[n] == CLUSTER
-        elem_ok = (nd.area[n] * 0.25 >= self.thr.area_min) & (nd.depth[n] < MAX_DEPTH)
+        ext2 = np.sum((nd.hi[n] - nd.lo[n]) ** 2, axis=1)
+        clus &= ext2 > CLUSTER_LEAF_DIAG2 * self.thr.area_min
+        elem_ok = (nd.kind[n] != CLUSTER) & (nd.area[n] * 0.25 >= self.thr.area_min) & (nd.depth[n] < MAX_DEPTH)
         out[ok] = clus | elem_ok
         return out
 
@@ -232,6 +249,9 @@ class Refiner:
         if np.any(selfp):
             sr = r[selfp]
             sr = sr[nd.kind[sr] == CLUSTER]
+            small = ~self.splittable(sr)
+            st.small_cluster_self += int(small.sum())
+            sr = sr[~small]
             cr, ce = self._children_pairs_both(sr)
             keep = ~selfp
             r, e, hint = r[keep], e[keep], hint[keep]

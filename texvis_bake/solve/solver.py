@@ -22,7 +22,7 @@ from ..prepare.directions import DIRS
 from ..prepare.hierarchy import CLUSTER
 from .energy import normalise, trace_targets
 from .exposure import estimate_display_white
-from .gather import PUSH, gather, push_pull
+from .gather import PUSH, gather, push_pull, receiver_balance
 from ..prepare.lights import Directional
 from .links import VIS_DEFERRED, VIS_PARTIAL
 from .refine import Links, Refiner, Thresholds
@@ -82,6 +82,7 @@ class SolveStats:
     seconds_convolution: float = 0.0
     seconds_normalisation: float = 0.0
     normalisation: dict = field(default_factory=dict)
+    receiver_balance: dict = field(default_factory=dict)
     rays: int = 0
     seconds_total: float = 0.0
 
@@ -119,20 +120,73 @@ class _State:
             self.b_samples[ids] = self.b[par][:, None, :]
 
 
+def _leaf_form_factors(h, links: Links, dirl: Directional, textures: ConvTextures | None):
+    """(f_std (n,), f_tex (n,)): at every leaf the mean form factor of all the standard links
+    reaching it (its own and its ancestors', through push/pull) and of the convolution links:
+    one sweep with every node's radiosity 1 and no directional light."""
+    nd = h.nodes
+    n = nd.n
+    order, par, child_index, is_leaf, split_elem = _tables(h)
+    ones = np.ones((n, 3))
+    irr, irr_dir = gather(links.recv, links.emit, links.transfer(), links.shape, links.ew, ones, split_elem,
+                          nd.first_child[:n], np.zeros((1, 3)), nd.kind[:n], links.bins, links.bin_w,
+                          len(DIRS), n, len(h.projected))
+    f = np.zeros((n, 3))
+    push_pull(order, par, nd.kind[:n], nd.nverts[:n], nd.normal[:n], child_index, is_leaf, nd.area[:n],
+              nd.sample_w[:n], ones, np.zeros((n, 3)), irr, irr_dir, np.zeros((n, 3)), DIRS, PUSH, f,
+              np.zeros((n, 4, 3)), np.zeros(n), np.zeros(n), np.zeros((n, 4, 3)),
+              np.zeros((len(h.projected), len(DIRS), 3)), np.ones(n))
+    f_tex = np.zeros(n)
+    if textures is not None and len(textures):
+        dark = Directional(dirl.direction, np.zeros_like(dirl.irradiance), dirl.half_angle)
+        f_tex = textures.leaf_irradiance(ones, dark, n)[:, 0]
+    leaf = is_leaf & (nd.kind[:n] != CLUSTER)
+    return np.where(leaf, f[:, 0], 0.0), np.where(leaf, f_tex, 0.0)
+
+
+def _tables(h):
+    nd = h.nodes
+    n = nd.n
+    order = np.argsort(nd.depth[:n], kind="stable").astype(np.int64)
+    par = nd.parent[:n]
+    child_index = np.where(par >= 0, np.arange(n) - nd.first_child[np.maximum(par, 0)], 0)
+    is_leaf = nd.n_children[:n] == 0
+    split_elem = (nd.n_children[:n] == 4) & (nd.kind[:n] != CLUSTER)
+    return order, par, child_index, is_leaf, split_elem
+
+
+def _balance(h, links: Links, dirl: Directional, textures: ConvTextures | None, stats: "SolveStats") -> None:
+    """Set ``links.leaf_gain`` (gather.receiver_balance) and report it."""
+    nd = h.nodes
+    n = nd.n
+    f_std, f_tex = _leaf_form_factors(h, links, dirl, textures)
+    gain = receiver_balance(f_std, f_tex, nd.rho_max[:n])
+    links.leaf_gain = gain
+    leaf = (nd.n_children[:n] == 0) & (nd.kind[:n] != CLUSTER) & (nd.rho_max[:n] > 0)
+    a = nd.area[:n][leaf]
+    tot = float(a.sum()) or 1.0
+    f = f_std[leaf] + f_tex[leaf]
+    stats.receiver_balance = {
+        "leaves": int(leaf.sum()),
+        "form_factor_sum_mean": float((a * f).sum() / tot),
+        "form_factor_sum_p01_p50_p99": [float(x) for x in np.percentile(f, [1, 50, 99])] if len(f) else [0.0] * 3,
+        "form_factor_sum_max": float(f.max()) if len(f) else 0.0,
+        "area_scaled_down": float(a[gain[leaf] < 1.0].sum() / tot),
+        "gain_min": float(gain[leaf].min()) if len(f) else 1.0,
+    }
+
+
 def _iterate(state: _State, links: Links, dirl: Directional, tol_abs: float, max_iter: int,
              textures: ConvTextures | None = None, budget: Budget | None = None) -> tuple[int, float]:
     nd = state.h.nodes
     n = nd.n
-    order = np.argsort(nd.depth[:n], kind="stable").astype(np.int64)
-    is_leaf = nd.n_children[:n] == 0
-    par = nd.parent[:n]
-    child_index = np.where(par >= 0, np.arange(n) - nd.first_child[np.maximum(par, 0)], 0)
+    order, par, child_index, is_leaf, split_elem = _tables(state.h)
     transfer = links.transfer()
     irr_total = np.zeros((n, 4, 3))
     n_cl = len(state.h.projected)
     dir_total = np.zeros((n_cl, len(DIRS), 3))
     e_dir = dirl.irradiance if len(dirl) else np.zeros((1, 3))
-    split_elem = (nd.n_children[:n] == 4) & (nd.kind[:n] != CLUSTER)
+    gain = links.leaf_gain if links.leaf_gain is not None and len(links.leaf_gain) == n else np.ones(n)
     it = 0
     change = np.inf
     while it < max_iter:
@@ -144,7 +198,7 @@ def _iterate(state: _State, links: Links, dirl: Directional, tol_abs: float, max
         change = push_pull(order, par, nd.kind[:n], nd.nverts[:n], nd.normal[:n], child_index, is_leaf,
                            nd.area[:n], nd.sample_w[:n], nd.rho[:n], nd.exitance[:n], irr, irr_dir,
                            tex, DIRS, PUSH, state.b, state.b_samples, state.b_max, state.b_min,
-                           irr_total, dir_total)
+                           irr_total, dir_total, gain)
         it += 1
         if change <= tol_abs:
             break
@@ -155,17 +209,29 @@ def _iterate(state: _State, links: Links, dirl: Directional, tol_abs: float, max
 
 def _normalise(prepared: Prepared, links: Links, textures: ConvTextures, radiosity: np.ndarray,
                seed: int, stats: SolveStats) -> None:
-    """Scale ``links`` and ``textures`` in place (solve.energy.normalise) to the ray-traced
-    openness of every leaf element."""
-    nd = prepared.hierarchy.nodes
+    """Energy normalisation (senders, solve.energy.normalise) and receiver balance, together.
+
+    The receiver balance cuts a leaf's intake where its links' form factors sum past 1; the
+    senders whose light lands there must then send more elsewhere, which the normalisation does
+    when it knows the cut (the response it reads includes the gains). Two rounds: gains of the
+    raw links, normalisation with them, gains of the scaled links, normalisation again; the
+    final gains are those of the final scales, so the stability bound holds exactly."""
+    h = prepared.hierarchy
+    nd = h.nodes
     n = nd.n
+    dirl = prepared.directional
     leaf = np.nonzero((nd.n_children[:n] == 0) & (nd.kind[:n] != CLUSTER))[0]
     target, rays = np.ones(n), np.zeros(n)
-    target[leaf], rays[leaf] = trace_targets(prepared, leaf, seed=seed)
-    links.scale, textures.scale = None, None
-    scale, t_scale, info = normalise(prepared.hierarchy, links, target, textures, radiosity,
-                                     n_rays=rays)
-    links.scale, textures.scale = scale.astype(np.float32), t_scale
+    target[leaf], rays[leaf], _ = trace_targets(prepared, leaf, seed=seed)
+    links.scale, textures.scale, links.leaf_gain = None, None, None
+    gain = None
+    for _ in range(2):
+        _balance(h, links, dirl, textures, stats)
+        gain = links.leaf_gain
+        links.scale, textures.scale = None, None
+        scale, t_scale, info = normalise(h, links, target, textures, radiosity, n_rays=rays, gain=gain)
+        links.scale, textures.scale = scale.astype(np.float32), t_scale
+    _balance(h, links, dirl, textures, stats)
     stats.normalisation = info | {"openness_rays": int(rays.sum())}
 
 
@@ -206,10 +272,12 @@ def solve(prepared: Prepared, cfg: SolverConfig, progress=None, budget: Budget |
     rays_before = prepared.rays.rays_cast
 
     def normalise_now():
-        if cfg.no_energy_normalisation:
-            return
+        """Energy normalisation (senders) with the receiver balance."""
         t0 = time.perf_counter()
-        _normalise(prepared, links, textures, state.b, cfg.seed, stats)
+        if cfg.no_energy_normalisation:
+            _balance(h, links, dirl, textures, stats)
+        else:
+            _normalise(prepared, links, textures, state.b, cfg.seed, stats)
         stats.seconds_normalisation += time.perf_counter() - t0
 
     for p in range(cfg.refine_passes):
@@ -238,6 +306,8 @@ def solve(prepared: Prepared, cfg: SolverConfig, progress=None, budget: Budget |
         last = p + 1 == cfg.refine_passes
         if last:
             normalise_now()
+        else:
+            _balance(h, links, dirl, textures, stats)      # stability while refining
         t0 = time.perf_counter()
         budget.check(f"solving (pass {p + 1})", len(links), h.nodes.n)
         if progress:
