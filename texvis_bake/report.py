@@ -57,6 +57,7 @@ def build_report(*, job, scene, prepared, solution, times: dict, output: str) ->
             "passes": solution.stats.passes,
             "iterations_per_pass": solution.stats.iterations,
             "iterations": int(sum(solution.stats.iterations)),
+            "extrapolations": solution.stats.extrapolations,
             "residual_relative_to_display_white": solution.stats.residual_rel,
             "tolerance": solution.params.tolerance,
             "rays": solution.stats.rays,

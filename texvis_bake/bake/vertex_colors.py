@@ -58,6 +58,7 @@ def locate_on_triangles(solution: Solution, patch: np.ndarray, points: np.ndarra
     # Up to two triangles per patch.
     tri_of_patch = np.full((len(pt), 2), -1, dtype=np.int64)
     order = np.argsort(pt.tri_front, kind="stable")
+    order = order[pt.tri_front[order] >= 0]         # triangles whose front side was dropped
     tp = pt.tri_front[order]
     first = np.searchsorted(tp, np.arange(len(pt)))
     count = np.bincount(tp, minlength=len(pt))

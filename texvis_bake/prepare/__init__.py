@@ -11,7 +11,7 @@ from .hierarchy import Hierarchy, build_hierarchy
 from .lights import Directional
 from .patches import build_patches
 from .raytrace import RayScene
-from .sides import probe_escape
+from .sides import drop_enclosed, probe_sides
 
 
 @dataclass
@@ -21,6 +21,7 @@ class Prepared:
     rays: RayScene
     directional: Directional
     seconds: float
+    enclosed_patches_dropped: int = 0
 
     def close(self) -> None:
         self.rays.close()
@@ -30,10 +31,11 @@ def prepare(scene: Scene, threads: int = 0) -> Prepared:
     t0 = time.perf_counter()
     patches = build_patches(scene)
     rays = RayScene(scene.triangle_vertices(), threads=threads)
-    patches.escape = probe_escape(patches, rays)
+    patches.escape, patches.other = probe_sides(patches, rays)
+    patches, enclosed = drop_enclosed(patches)
     h = build_hierarchy(patches)
     h.diagonal_m = scene.diagonal() or 1.0
     dl = scene.directional
     dirl = Directional(np.asarray(dl.direction).reshape(-1, 3), np.asarray(dl.irradiance_w_m2).reshape(-1, 3),
                        np.asarray(dl.half_angle_rad).reshape(-1))
-    return Prepared(scene, h, rays, dirl, time.perf_counter() - t0)
+    return Prepared(scene, h, rays, dirl, time.perf_counter() - t0, enclosed)

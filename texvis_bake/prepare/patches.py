@@ -28,10 +28,11 @@ class Patches:
     verts (p,4,3) float64 m; nverts (p,) int8 (3 or 4); normal (p,3); area (p,) m^2
     reflectance (p,3); exitance (p,3) W/m^2; object (p,) int32; component (p,) int32 (connected
     piece of one object); smooth_group (p,) int64; is_back (p,) bool
-    tri_front (t,) int64 / tri_back (t,) int64 (-1 if single-sided): patch of each scene triangle
+    tri_front (t,) int64 / tri_back (t,) int64: patch on each side of each scene triangle (-1:
+    none: the back of a single-sided triangle, or an enclosed side, see ``prepare.sides``)
     tri_corner (t,3) int8: which patch corner each triangle corner is (quads: 0..3)
-    escape (p,) float64 or None: fraction of probe rays from the patch's front that leave the
-    scene without hitting anything (:func:`texvis_bake.prepare.sides.probe_escape`)
+    escape, other (p,) float64 or None: fractions of probe rays from the patch's front that
+    leave the scene, and that meet another connected piece (:mod:`texvis_bake.prepare.sides`)
     """
 
     verts: np.ndarray
@@ -48,6 +49,7 @@ class Patches:
     tri_back: np.ndarray
     tri_corner: np.ndarray
     escape: np.ndarray | None = None
+    other: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.area)
@@ -65,19 +67,25 @@ class Patches:
                        self.reflectance[order], self.exitance[order], self.object[order],
                        self.component[order], self.smooth_group[order], self.is_back[order],
                        remap(self.tri_front), remap(self.tri_back), self.tri_corner,
-                       None if self.escape is None else self.escape[order])
+                       None if self.escape is None else self.escape[order],
+                       None if self.other is None else self.other[order])
 
     def shown_back(self, tri: np.ndarray) -> np.ndarray:
         """(k,) bool for scene triangles ``tri``: the side a single lightmap texel shows is the
         back patch. A double-sided triangle has one texel for both sides; it shows the side
-        that faces into the scene (fewer probe rays escape from it: the inside of a room whose
-        walls were modelled facing out), the front where they tie."""
+        that looks into the scene: more of its probe rays meet other geometry (not the inside of
+        its own closed shell); where that ties, fewer leave the scene (the inside of a room whose
+        walls were modelled facing out); else the front."""
         tri = np.asarray(tri, dtype=np.int64)
         back = self.tri_back[tri]
+        front = self.tri_front[tri]
         out = back >= 0
-        if self.escape is None or not np.any(out):
-            return np.zeros(len(tri), dtype=bool)
-        out[out] = self.escape[back[out]] < self.escape[self.tri_front[tri[out]]]
+        both = out & (front >= 0)
+        if self.escape is None or self.other is None or not np.any(both):
+            return out & (front < 0)
+        b, f = back[both], front[both]
+        ob, of = self.other[b], self.other[f]
+        out[both] = (ob > of) | ((ob == of) & (self.escape[b] < self.escape[f]))
         return out
 
 

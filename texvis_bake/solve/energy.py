@@ -43,7 +43,7 @@ def receiver_response(h: Hierarchy, reflecting_only: bool = False,
     """(r (n,4), R (n_cluster_ids,26)): power (W) the leaves below a node take in per W/m^2 of
     irradiance at each of its samples (element) or in each direction bin (cluster).
     ``reflecting_only``: black leaves (rho = 0: a lamp inside a cluster receiver) take nothing;
-    ``gain`` (n,): the receiver balance of each leaf (gather.receiver_balance)."""
+    ``gain`` (n,): a receiver-balance gain of each leaf (gather.receiver_balance)."""
     nd = h.nodes
     n = nd.n
     r = np.zeros((n, 4))
@@ -124,6 +124,20 @@ def _reads(h: Hierarchy, emit: np.ndarray, ew: np.ndarray | None):
     return link, node, weight
 
 
+def _standard_power(h: Hierarchy, links, reflecting_only: bool, gain) -> np.ndarray:
+    """(L,) power per unit emitter radiosity of the standard links, with the receiver balance
+    ``gain`` = (on light from element emitters, on light through clusters), each (n,), or None."""
+    if gain is None or gain[0] is None:
+        return link_power(h, links, receiver_response(h, reflecting_only))
+    nd = h.nodes
+    through = nd.kind[links.recv] == CLUSTER
+    ok = links.emit >= 0
+    through[ok] |= nd.kind[links.emit[ok]] == CLUSTER
+    p_elem = link_power(h, links, receiver_response(h, reflecting_only, gain[0]))
+    p_clus = link_power(h, links, receiver_response(h, reflecting_only, gain[1]))
+    return np.where(through, p_clus, p_elem)
+
+
 def _all_reads(h: Hierarchy, links, textures=None, reflecting_only: bool = False, gain=None):
     """Standard links (as the gather reads them) followed by convolution links (their source's
     mean), with their current power (scales included; ``reflecting_only``: the power onto
@@ -141,7 +155,7 @@ def _all_reads(h: Hierarchy, links, textures=None, reflecting_only: bool = False
     link = np.concatenate([std[0], conv[0] + n_std])
     node = np.concatenate([std[1], conv[1]])
     weight = np.concatenate([std[2], conv[2]])
-    power = np.concatenate([link_power(h, links, receiver_response(h, reflecting_only, gain)), t_pow])
+    power = np.concatenate([_standard_power(h, links, reflecting_only, gain), t_pow])
     coef = weight * power[link] / np.maximum(h.nodes.area[node], 1e-300)
     return np.concatenate([links.emit, t_emit]), n_std, link, node, weight, coef
 
@@ -181,7 +195,8 @@ def _down(h: Hierarchy, per_area: np.ndarray) -> np.ndarray:
 def leaf_out_fraction(h: Hierarchy, links, textures=None) -> np.ndarray:
     """(n,) for every leaf element the fraction of its power its links deliver (see module
     docstring); 0 on other nodes."""
-    _, _, _, node, _, coef = _all_reads(h, links, textures, gain=getattr(links, "leaf_gain", None))
+    gain = (getattr(links, "leaf_gain", None), getattr(links, "leaf_gain_a", None))
+    _, _, _, node, _, coef = _all_reads(h, links, textures, gain=gain)
     return _down(h, np.bincount(node, coef, h.nodes.n))
 
 

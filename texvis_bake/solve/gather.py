@@ -72,14 +72,17 @@ PUSH = _build_push_matrices()
 @njit(cache=True)
 def gather(recv, emit, transfer, shape, emit_w, b_node, split_elem, first_child, e_directional,
            kind, bins, bin_w, n_dirs, n_nodes, n_cluster_ids):
-    """Irradiance at every element's 4 samples (n,4,3) and every cluster's direction bins
-    (n_cluster_ids,26,3); ``emit < 0`` is directional ``-emit-1``.
+    """Irradiance at every element's 4 samples from element emitters and directional light
+    (n,4,3), from cluster emitters (n,4,3), and at every cluster's direction bins
+    (n_cluster_ids,26,3); ``emit < 0`` is directional ``-emit-1``. Light through clusters (the
+    last two) is the approximate part the receiver balance may scale.
 
     An emitter that is a split element (``split_elem``) is read as ``sum_c emit_w[l,c] B[child c]``:
     the transfer-weighted mean of its children, so that bright parts near the receiver count as
     such. Otherwise the emitter's mean radiosity is used.
     """
     irr = np.zeros((n_nodes, 4, 3))
+    irr_a = np.zeros((n_nodes, 4, 3))
     irr_dir = np.zeros((n_cluster_ids, n_dirs, 3))
     src = np.zeros(3)
     for li in range(recv.shape[0]):
@@ -111,17 +114,18 @@ def gather(recv, emit, transfer, shape, emit_w, b_node, split_elem, first_child,
                     for c in range(3):
                         irr_dir[r, d, c] += a * src[c]
             continue
+        dst = irr_a if e >= 0 and kind[e] == 1 else irr
         for k in range(4):
             s = t * shape[li, k]
             for c in range(3):
-                irr[r, k, c] += s * src[c]
-    return irr, irr_dir
+                dst[r, k, c] += s * src[c]
+    return irr, irr_a, irr_dir
 
 
 @njit(cache=True)
 def push_pull(order, parent, kind, nverts, normal, child_index, is_leaf, area, sample_w, rho,
-              exitance, irr, irr_dir, tex_irr, dirs, push, b_out, b_samples, b_max, b_min, irr_total,
-              dir_total, gain):
+              exitance, irr, irr_a, irr_dir, tex_irr, dirs, push, b_out, b_samples, b_max, b_min, irr_total,
+              irr_total_a, dir_total, gain, gain_a):
     """One push/pull sweep. ``order``: node ids sorted by depth (parents first);
     ``child_index``: which child of its parent each node is (0..3 for elements).
 
@@ -129,8 +133,9 @@ def push_pull(order, parent, kind, nverts, normal, child_index, is_leaf, area, s
     range ``b_max``/``b_min`` (n,) and ``irr_total`` (n,4,3), the irradiance field reaching each
     node from itself and its ancestors. ``tex_irr`` (n,3): mean irradiance a leaf receives through
     radiosity textures (convolution links); it adds to the leaf's mean, not to its smooth field.
+    The field through clusters (``irr_a``, the bins) is carried apart in ``irr_total_a``.
     Receiver balance (:func:`receiver_balance`): a leaf takes ``gain`` (n,) times the
-    irradiance its standard links bring.
+    irradiance from element emitters and ``gain_a`` (n,) times the one through clusters.
     Returns the largest change of any leaf's radiosity.
     """
     n = order.shape[0]
@@ -140,6 +145,7 @@ def push_pull(order, parent, kind, nverts, normal, child_index, is_leaf, area, s
         for k in range(4):
             for c in range(3):
                 irr_total[i, k, c] = irr[i, k, c]
+                irr_total_a[i, k, c] = irr_a[i, k, c]
         if p < 0:
             if kind[i] == 1:
                 for d in range(dirs.shape[0]):
@@ -162,7 +168,7 @@ def push_pull(order, parent, kind, nverts, normal, child_index, is_leaf, area, s
                         if cd > 0.0:
                             v += dir_total[p, d, c] * cd
                     for k in range(4):
-                        irr_total[i, k, c] += v
+                        irr_total_a[i, k, c] += v
         else:
             t = 0 if nverts[p] == 4 else 1
             ci = child_index[i]
@@ -171,6 +177,7 @@ def push_pull(order, parent, kind, nverts, normal, child_index, is_leaf, area, s
                     w = push[t, ci, k, j]
                     for c in range(3):
                         irr_total[i, k, c] += w * irr_total[p, j, c]
+                        irr_total_a[i, k, c] += w * irr_total_a[p, j, c]
     acc = np.zeros((b_out.shape[0], 3))
     for ii in range(n):
         b_max[order[ii]] = -np.inf
@@ -185,7 +192,8 @@ def push_pull(order, parent, kind, nverts, normal, child_index, is_leaf, area, s
                 for k in range(4):
                     # The mean keeps the exact delivered energy; only the stored field (for
                     # display) is clamped where an interpolated field dips below zero.
-                    v = exitance[i, c] + rho[i, c] * gain[i] * irr_total[i, k, c]
+                    v = exitance[i, c] + rho[i, c] * (gain[i] * irr_total[i, k, c]
+                                                       + gain_a[i] * irr_total_a[i, k, c])
                     b_samples[i, k, c] = max(v, 0.0)
                     mean += sample_w[i, k] * v
                 mean += rho[i, c] * tex_irr[i, c]
@@ -221,20 +229,28 @@ FORM_FACTOR_SLACK = 0.05
 CONTRACTION = 0.995
 
 
-def receiver_balance(f_std: np.ndarray, f_tex: np.ndarray, rho_max: np.ndarray) -> np.ndarray:
-    """(n,) gain of every leaf on the irradiance its standard links bring.
+def receiver_balance(f_elem: np.ndarray, f_clus: np.ndarray, f_tex: np.ndarray,
+                     rho_max: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(gain (n,), gain_a (n,)) of every leaf on the irradiance from element emitters and on
+    the one through clusters.
 
-    A point's form factors to everything it sees sum to at most 1. The links' sum at a leaf,
-    ``f_std`` (standard links, through every ancestor) + ``f_tex`` (convolution links), is off
-    by point-sampled form factors and visibility; between touching clusters of a dense interior
-    it reached 5-470, which creates light and, with high reflectance, made the iteration diverge.
-    Where it exceeds 1 + FORM_FACTOR_SLACK (or CONTRACTION / rho), the standard links' share is
-    scaled to fit (convolution links, exact shadows of direct light, are kept): each leaf then
-    gathers less than CONTRACTION / rho of the largest radiosity, so every sweep is a contraction
-    and the iteration converges."""
+    A point's form factors to everything it sees sum to at most 1. The links' sum at a leaf is
+    ``f_elem`` (element emitters: exact point-to-polygon form factors, through every ancestor) +
+    ``f_clus`` (links from or into clusters: point-sampled, isotropic) + ``f_tex`` (convolution
+    links). Between touching clusters of a dense interior the cluster part reached 5-470 times
+    what it can be, which creates light and, with high reflectance, made the iteration diverge.
+    Where the sum exceeds 1 + FORM_FACTOR_SLACK (or CONTRACTION / rho), the cluster part is
+    scaled to fit, then (rarely) the element part; convolution links, exact shadows of direct
+    light, are kept. Each leaf then gathers less than CONTRACTION / rho of the largest radiosity,
+    so every sweep is a contraction and the iteration converges."""
     cap = np.minimum(1.0 + FORM_FACTOR_SLACK, CONTRACTION / np.maximum(rho_max, 1e-300))
     room = np.maximum(cap - f_tex, 0.0)
-    gain = np.ones_like(f_std)
-    over = f_std > room
-    gain[over] = room[over] / f_std[over]
-    return gain
+    gain = np.ones_like(f_elem)
+    gain_a = np.ones_like(f_elem)
+    over_e = f_elem > room
+    gain[over_e] = room[over_e] / f_elem[over_e]
+    gain_a[over_e] = 0.0
+    rest = np.maximum(room - f_elem, 0.0)
+    over_a = ~over_e & (f_clus > rest)
+    gain_a[over_a] = rest[over_a] / f_clus[over_a]
+    return gain, gain_a

@@ -66,9 +66,10 @@ class Links:
     bin_w: np.ndarray = field(default_factory=lambda: np.zeros((0, 4), np.float32))
     # Energy normalisation factor on the transfer (solve.energy.normalise); None: all 1.
     scale: np.ndarray | None = None
-    # Receiver balance per node (gather.receiver_balance), set for the final link set of a
-    # pass; None: gain 1.
+    # Receiver balance per node (gather.receiver_balance) on the light from element emitters and
+    # on the light through clusters, set for the final link set of a pass; None: gain 1.
     leaf_gain: np.ndarray | None = None
+    leaf_gain_a: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.recv)

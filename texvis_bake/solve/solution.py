@@ -54,8 +54,10 @@ class Solution:
         bary = np.asarray(barycentrics, dtype=np.float64).reshape(-1, 3)
         patch = pt.tri_front[tri].copy()
         corner = pt.tri_corner[tri].astype(np.int64)
-        if back is not None:
-            b = np.asarray(back, dtype=bool) & (pt.tri_back[tri] >= 0)
+        # A triangle whose front side was dropped as enclosed has only its back.
+        only_back = patch < 0
+        if back is not None or np.any(only_back):
+            b = ((np.asarray(back, dtype=bool) if back is not None else False) | only_back) & (pt.tri_back[tri] >= 0)
             patch[b] = pt.tri_back[tri[b]]
             quad_b = b & (pt.nverts[patch] == 4)
             tri_b = b & (pt.nverts[patch] == 3)
@@ -176,6 +178,7 @@ class Solution:
         elem = kind == ELEMENT
         return {
             "patches": int(len(h.patches)),
+            "enclosed_sides_dropped": int(getattr(self.prepared, "enclosed_patches_dropped", 0)),
             "clusters": int((kind == CLUSTER).sum()),
             "elements": int(elem.sum()),
             "leaf_elements": int((elem & (nd.n_children[:n] == 0)).sum()),

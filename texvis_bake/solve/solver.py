@@ -76,6 +76,7 @@ def resolve_parameters(prepared: Prepared, cfg: SolverConfig) -> ResolvedParamet
 class SolveStats:
     passes: int = 0
     iterations: list[int] = field(default_factory=list)
+    extrapolations: int = 0
     residual_rel: float = 0.0
     seconds_refine: float = 0.0
     seconds_iterate: float = 0.0
@@ -99,6 +100,7 @@ class _State:
         self.b_samples = np.zeros((n, 4, 3))
         self.b_max = np.zeros(n)
         self.b_min = np.zeros(n)
+        self.extrapolations = 0
 
     def grow(self) -> None:
         """Extend the arrays to new nodes; children start from their parent's answer."""
@@ -121,27 +123,32 @@ class _State:
 
 
 def _leaf_form_factors(h, links: Links, dirl: Directional, textures: ConvTextures | None):
-    """(f_std (n,), f_tex (n,)): at every leaf the mean form factor of all the standard links
-    reaching it (its own and its ancestors', through push/pull) and of the convolution links:
-    one sweep with every node's radiosity 1 and no directional light."""
+    """(f_elem, f_clus, f_tex), each (n,): at every leaf the mean form factor of the standard
+    links reaching it (its own and its ancestors', through push/pull) from element emitters, of
+    those through clusters, and of the convolution links: one sweep with every node's radiosity
+    1 and no directional light."""
     nd = h.nodes
     n = nd.n
     order, par, child_index, is_leaf, split_elem = _tables(h)
     ones = np.ones((n, 3))
-    irr, irr_dir = gather(links.recv, links.emit, links.transfer(), links.shape, links.ew, ones, split_elem,
-                          nd.first_child[:n], np.zeros((1, 3)), nd.kind[:n], links.bins, links.bin_w,
-                          len(DIRS), n, len(h.projected))
-    f = np.zeros((n, 3))
-    push_pull(order, par, nd.kind[:n], nd.nverts[:n], nd.normal[:n], child_index, is_leaf, nd.area[:n],
-              nd.sample_w[:n], ones, np.zeros((n, 3)), irr, irr_dir, np.zeros((n, 3)), DIRS, PUSH, f,
-              np.zeros((n, 4, 3)), np.zeros(n), np.zeros(n), np.zeros((n, 4, 3)),
-              np.zeros((len(h.projected), len(DIRS), 3)), np.ones(n))
+    irr, irr_a, irr_dir = gather(links.recv, links.emit, links.transfer(), links.shape, links.ew, ones, split_elem,
+                                 nd.first_child[:n], np.zeros((1, 3)), nd.kind[:n], links.bins, links.bin_w,
+                                 len(DIRS), n, len(h.projected))
+    out = []
+    zero = np.zeros_like(irr)
+    for part, part_a, part_dir, g, ga in ((irr, zero, np.zeros_like(irr_dir), 1.0, 0.0), (zero, irr_a, irr_dir, 0.0, 1.0)):
+        f = np.zeros((n, 3))
+        push_pull(order, par, nd.kind[:n], nd.nverts[:n], nd.normal[:n], child_index, is_leaf, nd.area[:n],
+                  nd.sample_w[:n], ones, np.zeros((n, 3)), part, part_a, part_dir, np.zeros((n, 3)), DIRS, PUSH, f,
+                  np.zeros((n, 4, 3)), np.zeros(n), np.zeros(n), np.zeros((n, 4, 3)), np.zeros((n, 4, 3)),
+                  np.zeros((len(h.projected), len(DIRS), 3)), np.full(n, g), np.full(n, ga))
+        out.append(f[:, 0])
     f_tex = np.zeros(n)
     if textures is not None and len(textures):
         dark = Directional(dirl.direction, np.zeros_like(dirl.irradiance), dirl.half_angle)
         f_tex = textures.leaf_irradiance(ones, dark, n)[:, 0]
     leaf = is_leaf & (nd.kind[:n] != CLUSTER)
-    return np.where(leaf, f[:, 0], 0.0), np.where(leaf, f_tex, 0.0)
+    return np.where(leaf, out[0], 0.0), np.where(leaf, out[1], 0.0), np.where(leaf, f_tex, 0.0)
 
 
 def _tables(h):
@@ -159,20 +166,22 @@ def _balance(h, links: Links, dirl: Directional, textures: ConvTextures | None, 
     """Set ``links.leaf_gain`` (gather.receiver_balance) and report it."""
     nd = h.nodes
     n = nd.n
-    f_std, f_tex = _leaf_form_factors(h, links, dirl, textures)
-    gain = receiver_balance(f_std, f_tex, nd.rho_max[:n])
-    links.leaf_gain = gain
+    f_elem, f_clus, f_tex = _leaf_form_factors(h, links, dirl, textures)
+    gain, gain_a = receiver_balance(f_elem, f_clus, f_tex, nd.rho_max[:n])
+    links.leaf_gain, links.leaf_gain_a = gain, gain_a
     leaf = (nd.n_children[:n] == 0) & (nd.kind[:n] != CLUSTER) & (nd.rho_max[:n] > 0)
     a = nd.area[:n][leaf]
     tot = float(a.sum()) or 1.0
-    f = f_std[leaf] + f_tex[leaf]
+    f = f_elem[leaf] + f_clus[leaf] + f_tex[leaf]
     stats.receiver_balance = {
         "leaves": int(leaf.sum()),
         "form_factor_sum_mean": float((a * f).sum() / tot),
         "form_factor_sum_p01_p50_p99": [float(x) for x in np.percentile(f, [1, 50, 99])] if len(f) else [0.0] * 3,
         "form_factor_sum_max": float(f.max()) if len(f) else 0.0,
-        "area_scaled_down": float(a[gain[leaf] < 1.0].sum() / tot),
-        "gain_min": float(gain[leaf].min()) if len(f) else 1.0,
+        "form_factor_sum_through_clusters_mean": float((a * f_clus[leaf]).sum() / tot),
+        "area_scaled_down": float(a[(gain[leaf] < 1.0) | (gain_a[leaf] < 1.0)].sum() / tot),
+        "area_element_links_scaled": float(a[gain[leaf] < 1.0].sum() / tot),
+        "gain_through_clusters_min": float(gain_a[leaf].min()) if len(f) else 1.0,
     }
 
 
@@ -187,24 +196,87 @@ def _iterate(state: _State, links: Links, dirl: Directional, tol_abs: float, max
     dir_total = np.zeros((n_cl, len(DIRS), 3))
     e_dir = dirl.irradiance if len(dirl) else np.zeros((1, 3))
     gain = links.leaf_gain if links.leaf_gain is not None and len(links.leaf_gain) == n else np.ones(n)
+    gain_a = links.leaf_gain_a if links.leaf_gain_a is not None and len(links.leaf_gain_a) == n else np.ones(n)
+    irr_total_a = np.zeros((n, 4, 3))
+    w_leaf = np.where(is_leaf, nd.area[:n], 0.0)
+    accel = _Extrapolation(w_leaf)
     it = 0
     change = np.inf
     while it < max_iter:
-        irr, irr_dir = gather(links.recv, links.emit, transfer, links.shape, links.ew, state.b,
+        b_prev = state.b.copy()
+        irr, irr_a, irr_dir = gather(links.recv, links.emit, transfer, links.shape, links.ew, state.b,
                               split_elem, nd.first_child[:n], e_dir, nd.kind[:n], links.bins,
                               links.bin_w,
                               len(DIRS), n, n_cl)
         tex = textures.leaf_irradiance(state.b, dirl, n) if textures else np.zeros((n, 3))
         change = push_pull(order, par, nd.kind[:n], nd.nverts[:n], nd.normal[:n], child_index, is_leaf,
-                           nd.area[:n], nd.sample_w[:n], nd.rho[:n], nd.exitance[:n], irr, irr_dir,
+                           nd.area[:n], nd.sample_w[:n], nd.rho[:n], nd.exitance[:n], irr, irr_a, irr_dir,
                            tex, DIRS, PUSH, state.b, state.b_samples, state.b_max, state.b_min,
-                           irr_total, dir_total, gain)
+                           irr_total, irr_total_a, dir_total, gain, gain_a)
         it += 1
         if change <= tol_abs:
             break
+        accel.step(b_prev, state.b)
         if budget is not None:
             budget.check("solving", len(links), n)
+    state.extrapolations += accel.applied
     return it, float(change)
+
+
+class _Extrapolation:
+    """Removes the slowest mode of the iteration (closed rooms of high reflectance: a sweep
+    shrinks the error by about the mean reflectance, 0.8-0.9, so hundreds of sweeps).
+
+    The sweep is linear, x' = T x + c, so late in the iteration successive changes d_k shrink by
+    the dominant eigenvalue lambda of T; once the measured ratio |d_k| / |d_k-1| has held still
+    (within 1 % over three sweeps, lambda <= LAMBDA_MAX), the rest of the geometric series,
+    d_k lambda / (1 - lambda), is added at once (Aitken's extrapolation along the dominant mode).
+    The next sweep's change then measures the true residual, so the stopping rule is unchanged;
+    if that change is larger than the one before the jump, the jump is undone and extrapolation
+    is switched off for this solve."""
+
+    LAMBDA_MAX = 0.98
+
+    def __init__(self, weight: np.ndarray):
+        self.w = weight
+        self.ratios: list[float] = []
+        self.last = 0.0
+        self.applied = 0
+        self.cool = 0
+        self.saved: tuple[np.ndarray, float] | None = None
+        self.off = False
+
+    def step(self, b_prev: np.ndarray, b: np.ndarray) -> None:
+        if self.off:
+            return
+        d = b - b_prev
+        size = float(self.w @ np.abs(d).sum(axis=1))
+        if self.saved is not None:
+            before, size_before = self.saved
+            self.saved = None
+            if size > size_before:            # the jump made things worse: undo, stop trying
+                b[:] = before
+                self.applied -= 1
+                self.off = True
+                return
+        if self.last > 0.0 and size > 0.0:
+            self.ratios.append(size / self.last)
+        self.last = size
+        if self.cool > 0:
+            self.cool -= 1
+            return
+        r = self.ratios[-3:]
+        if len(r) == 3 and 0.0 < r[-1] <= self.LAMBDA_MAX and max(r) - min(r) < 0.01 * r[-1]:
+            lam = r[-1]
+            self.saved = (b.copy(), size)
+            b += d * (lam / (1.0 - lam))
+            self.applied += 1
+            self.ratios.clear()
+            self.last = 0.0
+            self.cool = 2
+
+
+NORMALISATION_ROUNDS = 2
 
 
 def _normalise(prepared: Prepared, links: Links, textures: ConvTextures, radiosity: np.ndarray,
@@ -223,11 +295,10 @@ def _normalise(prepared: Prepared, links: Links, textures: ConvTextures, radiosi
     leaf = np.nonzero((nd.n_children[:n] == 0) & (nd.kind[:n] != CLUSTER))[0]
     target, rays = np.ones(n), np.zeros(n)
     target[leaf], rays[leaf], _ = trace_targets(prepared, leaf, seed=seed)
-    links.scale, textures.scale, links.leaf_gain = None, None, None
-    gain = None
-    for _ in range(2):
+    links.scale, textures.scale, links.leaf_gain, links.leaf_gain_a = None, None, None, None
+    for _ in range(NORMALISATION_ROUNDS):
         _balance(h, links, dirl, textures, stats)
-        gain = links.leaf_gain
+        gain = (links.leaf_gain, links.leaf_gain_a)
         links.scale, textures.scale = None, None
         scale, t_scale, info = normalise(h, links, target, textures, radiosity, n_rays=rays, gain=gain)
         links.scale, textures.scale = scale.astype(np.float32), t_scale
@@ -345,6 +416,7 @@ def solve(prepared: Prepared, cfg: SolverConfig, progress=None, budget: Budget |
     leaf = nd.n_children[: nd.n] == 0
     resid = float(np.abs(state.b[leaf] - b_before[leaf]).max()) if np.any(leaf) else 0.0
     stats.residual_rel = resid / params.display_white_w_m2
+    stats.extrapolations = state.extrapolations
     stats.rays = prepared.rays.rays_cast - rays_before
     stats.seconds_total = time.perf_counter() - t_start
     return Solution(prepared=prepared, links=links, b=state.b, b_samples=state.b_samples,
