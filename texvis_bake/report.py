@@ -37,6 +37,7 @@ def _plain(x):
 
 def build_report(*, job, scene, prepared, solution, times: dict, output: str) -> dict:
     from . import __version__
+    from .solve.solver import GMRES_RESTART
 
     counts = solution.counts()
     rs = solution.refine_stats
@@ -57,7 +58,7 @@ def build_report(*, job, scene, prepared, solution, times: dict, output: str) ->
             "passes": solution.stats.passes,
             "iterations_per_pass": solution.stats.iterations,
             "iterations": int(sum(solution.stats.iterations)),
-            "extrapolations": solution.stats.extrapolations,
+            "solver": "Jacobi sweeps, then restarted GMRES (restart %d) on the same linear system" % GMRES_RESTART,
             "residual_relative_to_display_white": solution.stats.residual_rel,
             "tolerance": solution.params.tolerance,
             "rays": solution.stats.rays,

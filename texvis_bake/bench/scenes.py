@@ -1,7 +1,8 @@
 """Benchmark on real scenes: ``texvis-bake bench scenes [SCENE ...] [--quality Q] [--scaling]``.
 
-Each scene is baked in a fresh process (``python -m texvis_bake.bench.scenes --child ...``), as a
-pipeline would run it, and the table gives its wall time, the time per stage, the peak memory,
+Each scene is baked in a fresh process (``python -m texvis_bake.bench.scenes --child ...``) with
+an empty cache folder, as a pipeline would run it on a new machine (compiled kernels excepted:
+they are cached beside the package), and the table gives its wall time, the time per stage, the peak memory,
 links by kind, rays, iterations per pass and the residual, then the error of the preview against
 Mitsuba 3 from the file's camera (over 4 x 4 pixel blocks of a 128 x 128 image: mean relative
 error, bias, share of blocks outside 0.5..2x; the preview, Mitsuba's image and the difference are
@@ -90,17 +91,26 @@ def _child(scene_path: str, out: str, quality: str, target: int) -> int:
     return 0
 
 
-def bake_in_fresh_process(scene: Path, out_dir: Path, quality: str, target: int = 0) -> dict:
+def bake_in_fresh_process(scene: Path, out_dir: Path, quality: str, target: int = 0, cold: bool = True) -> dict:
     """Bake ``scene`` (decimated to ``target`` triangles when > 0) in a new Python process;
-    returns its report plus ``wall_s`` and ``peak_rss_gib`` measured from outside."""
+    returns its report plus ``wall_s`` and ``peak_rss_gib`` measured from outside. ``cold``: with
+    an empty cache folder (no cached lightmap charts or cost calibration), as on a new machine."""
+    import tempfile
+
     out_dir.mkdir(parents=True, exist_ok=True)
+    env = dict(os.environ)
+    tmp = tempfile.TemporaryDirectory(prefix="texvis-bench-cache-") if cold else None
+    if tmp is not None:
+        env["XDG_CACHE_HOME"] = tmp.name
     out = out_dir / ("baked.usdc" if target == 0 else f"baked_{target}.usdc")
     cmd = [sys.executable, "-m", "texvis_bake.bench.scenes", "--child", str(scene), str(out), quality, str(target)]
     t0 = time.perf_counter()
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env)
+    log = proc.stdout.read().decode(errors="replace") if proc.stdout else ""
     _, status, usage = os.wait4(proc.pid, 0)
     wall = time.perf_counter() - t0
-    log = proc.stdout.read().decode(errors="replace") if proc.stdout else ""
+    if tmp is not None:
+        tmp.cleanup()
     proc.returncode = os.waitstatus_to_exitcode(status)
     if proc.returncode != 0:
         raise RuntimeError(f"bake of {scene} failed ({proc.returncode}):\n{log[-3000:]}")
@@ -145,7 +155,7 @@ def growth_exponent(sizes, seconds) -> float:
 
 
 def run(scenes: list[Path], out_dir: Path, quality: str = "medium", scaling: bool = False,
-        mitsuba_spp: int = 512, mitsuba: bool = True) -> dict:
+        mitsuba_spp: int = 1024, mitsuba: bool = True) -> dict:
     rows, checks, scaling_rows = [], {}, {}
     for scene in scenes:
         name = scene.parent.name if scene.name.startswith("scene.") else scene.stem

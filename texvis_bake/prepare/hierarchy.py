@@ -250,7 +250,9 @@ def build_hierarchy(patches: Patches) -> Hierarchy:
             child_count.append(0)
         head += 1
     n0 = len(queue)
-    nodes = Nodes(capacity=max(4 * n0, 1024))
+    # Refinement adds few elements to a large scene (bathroom: 830k -> 890k nodes); the table
+    # grows by 1.6x when needed, so the head room stays small (each node is ~530 bytes).
+    nodes = Nodes(capacity=n0 + n0 // 4 + 1024)
     nodes.allocate(n0)
     nodes.kind[:n0] = kinds
     nodes.parent[:n0] = parents

@@ -76,7 +76,6 @@ def resolve_parameters(prepared: Prepared, cfg: SolverConfig) -> ResolvedParamet
 class SolveStats:
     passes: int = 0
     iterations: list[int] = field(default_factory=list)
-    extrapolations: int = 0
     residual_rel: float = 0.0
     seconds_refine: float = 0.0
     seconds_iterate: float = 0.0
@@ -100,7 +99,6 @@ class _State:
         self.b_samples = np.zeros((n, 4, 3))
         self.b_max = np.zeros(n)
         self.b_min = np.zeros(n)
-        self.extrapolations = 0
 
     def grow(self) -> None:
         """Extend the arrays to new nodes; children start from their parent's answer."""
@@ -185,95 +183,108 @@ def _balance(h, links: Links, dirl: Directional, textures: ConvTextures | None, 
     }
 
 
+# Krylov subspace size of the restarted GMRES (each basis vector: one (n,3) float64 array).
+GMRES_RESTART = 12
+# Sweeps are plain (Jacobi) below this many; a longer solve goes to GMRES.
+JACOBI_SWEEPS = 3
+
+
 def _iterate(state: _State, links: Links, dirl: Directional, tol_abs: float, max_iter: int,
              textures: ConvTextures | None = None, budget: Budget | None = None) -> tuple[int, float]:
+    """Solve for the radiosities with ``links``: at most ``max_iter`` sweeps (gather + push/pull),
+    until no leaf's radiosity changes by more than ``tol_abs`` in a sweep. Returns (sweeps, the
+    last change).
+
+    A sweep is affine, b' = T b + c, so the answer solves (I - T) b = c. Plain repetition shrinks
+    the error by about the mean reflectance per sweep: in a closed white room (0.8-0.9) hundreds
+    of sweeps. After JACOBI_SWEEPS the solve goes to restarted GMRES on that system (each Krylov
+    step is one sweep; residuals measured with an area-weighted inner product), which needs a
+    few tens of sweeps; every restart measures the true change of one sweep for the stopping
+    rule, and the last sweep leaves ``state`` exactly as plain sweeps would."""
     nd = state.h.nodes
     n = nd.n
     order, par, child_index, is_leaf, split_elem = _tables(state.h)
     transfer = links.transfer()
     irr_total = np.zeros((n, 4, 3))
+    irr_total_a = np.zeros((n, 4, 3))
     n_cl = len(state.h.projected)
     dir_total = np.zeros((n_cl, len(DIRS), 3))
     e_dir = dirl.irradiance if len(dirl) else np.zeros((1, 3))
     gain = links.leaf_gain if links.leaf_gain is not None and len(links.leaf_gain) == n else np.ones(n)
     gain_a = links.leaf_gain_a if links.leaf_gain_a is not None and len(links.leaf_gain_a) == n else np.ones(n)
-    irr_total_a = np.zeros((n, 4, 3))
-    w_leaf = np.where(is_leaf, nd.area[:n], 0.0)
-    accel = _Extrapolation(w_leaf)
-    it = 0
-    change = np.inf
-    while it < max_iter:
-        b_prev = state.b.copy()
+    sweeps = 0
+
+    def sweep(b_in: np.ndarray) -> float:
+        """state.b <- T b_in + c; returns the largest leaf change."""
+        nonlocal sweeps
+        if b_in is not state.b:
+            state.b[:] = b_in
         irr, irr_a, irr_dir = gather(links.recv, links.emit, transfer, links.shape, links.ew, state.b,
-                              split_elem, nd.first_child[:n], e_dir, nd.kind[:n], links.bins,
-                              links.bin_w,
-                              len(DIRS), n, n_cl)
+                                     split_elem, nd.first_child[:n], e_dir, nd.kind[:n], links.bins,
+                                     links.bin_w, len(DIRS), n, n_cl)
         tex = textures.leaf_irradiance(state.b, dirl, n) if textures else np.zeros((n, 3))
-        change = push_pull(order, par, nd.kind[:n], nd.nverts[:n], nd.normal[:n], child_index, is_leaf,
-                           nd.area[:n], nd.sample_w[:n], nd.rho[:n], nd.exitance[:n], irr, irr_a, irr_dir,
-                           tex, DIRS, PUSH, state.b, state.b_samples, state.b_max, state.b_min,
-                           irr_total, irr_total_a, dir_total, gain, gain_a)
-        it += 1
+        sweeps += 1
+        return float(push_pull(order, par, nd.kind[:n], nd.nverts[:n], nd.normal[:n], child_index, is_leaf,
+                               nd.area[:n], nd.sample_w[:n], nd.rho[:n], nd.exitance[:n], irr, irr_a, irr_dir,
+                               tex, DIRS, PUSH, state.b, state.b_samples, state.b_max, state.b_min,
+                               irr_total, irr_total_a, dir_total, gain, gain_a))
+
+    change = np.inf
+    while sweeps < min(max_iter, JACOBI_SWEEPS):
+        change = sweep(state.b)
         if change <= tol_abs:
-            break
-        accel.step(b_prev, state.b)
+            return sweeps, change
         if budget is not None:
             budget.check("solving", len(links), n)
-    state.extrapolations += accel.applied
-    return it, float(change)
+    if sweeps >= max_iter:
+        return sweeps, change
+    # GMRES on (I - T) b = c, c = T 0 + c.
+    area = nd.area[:n]
+    w = np.sqrt(np.maximum(area, 1e-12 * max(float(area.mean()), 1e-300)))[:, None]   # inner product: area
+    x = state.b.copy()
+    sweep(np.zeros_like(x))
+    c = state.b.copy()
 
+    def apply(v: np.ndarray) -> np.ndarray:             # (I - T) v
+        sweep(v)
+        return v - (state.b - c)
 
-class _Extrapolation:
-    """Removes the slowest mode of the iteration (closed rooms of high reflectance: a sweep
-    shrinks the error by about the mean reflectance, 0.8-0.9, so hundreds of sweeps).
-
-    The sweep is linear, x' = T x + c, so late in the iteration successive changes d_k shrink by
-    the dominant eigenvalue lambda of T; once the measured ratio |d_k| / |d_k-1| has held still
-    (within 1 % over three sweeps, lambda <= LAMBDA_MAX), the rest of the geometric series,
-    d_k lambda / (1 - lambda), is added at once (Aitken's extrapolation along the dominant mode).
-    The next sweep's change then measures the true residual, so the stopping rule is unchanged;
-    if that change is larger than the one before the jump, the jump is undone and extrapolation
-    is switched off for this solve."""
-
-    LAMBDA_MAX = 0.98
-
-    def __init__(self, weight: np.ndarray):
-        self.w = weight
-        self.ratios: list[float] = []
-        self.last = 0.0
-        self.applied = 0
-        self.cool = 0
-        self.saved: tuple[np.ndarray, float] | None = None
-        self.off = False
-
-    def step(self, b_prev: np.ndarray, b: np.ndarray) -> None:
-        if self.off:
-            return
-        d = b - b_prev
-        size = float(self.w @ np.abs(d).sum(axis=1))
-        if self.saved is not None:
-            before, size_before = self.saved
-            self.saved = None
-            if size > size_before:            # the jump made things worse: undo, stop trying
-                b[:] = before
-                self.applied -= 1
-                self.off = True
-                return
-        if self.last > 0.0 and size > 0.0:
-            self.ratios.append(size / self.last)
-        self.last = size
-        if self.cool > 0:
-            self.cool -= 1
-            return
-        r = self.ratios[-3:]
-        if len(r) == 3 and 0.0 < r[-1] <= self.LAMBDA_MAX and max(r) - min(r) < 0.01 * r[-1]:
-            lam = r[-1]
-            self.saved = (b.copy(), size)
-            b += d * (lam / (1.0 - lam))
-            self.applied += 1
-            self.ratios.clear()
-            self.last = 0.0
-            self.cool = 2
+    while sweeps < max_iter:
+        change = sweep(x)                               # r = T x + c - x
+        fresh = state.b.copy()
+        if change <= tol_abs or sweeps >= max_iter:
+            return sweeps, change
+        if budget is not None:
+            budget.check("solving", len(links), n)
+        r = (fresh - x) * w
+        beta = float(np.linalg.norm(r))
+        if not np.isfinite(beta) or beta == 0.0:
+            state.b[:] = fresh
+            return sweeps, change
+        m = min(GMRES_RESTART, max_iter - sweeps - 1)
+        if m < 1:
+            state.b[:] = fresh
+            return sweeps, change
+        basis = [r / beta]
+        hess = np.zeros((m + 1, m))
+        k_done = 0
+        for j in range(m):
+            u = apply(basis[j] / w) * w
+            for i in range(j + 1):
+                hess[i, j] = float(np.vdot(basis[i], u))
+                u -= hess[i, j] * basis[i]
+            hess[j + 1, j] = float(np.linalg.norm(u))
+            k_done = j + 1
+            if hess[j + 1, j] <= 1e-14 * beta:
+                break
+            basis.append(u / hess[j + 1, j])
+        e1 = np.zeros(k_done + 1)
+        e1[0] = beta
+        y = np.linalg.lstsq(hess[:k_done + 1, :k_done], e1, rcond=None)[0]
+        step = sum(yi * bi for yi, bi in zip(y, basis[:k_done]))
+        x = x + step / w
+        del basis
+    return sweeps, change
 
 
 NORMALISATION_ROUNDS = 2
@@ -416,7 +427,6 @@ def solve(prepared: Prepared, cfg: SolverConfig, progress=None, budget: Budget |
     leaf = nd.n_children[: nd.n] == 0
     resid = float(np.abs(state.b[leaf] - b_before[leaf]).max()) if np.any(leaf) else 0.0
     stats.residual_rel = resid / params.display_white_w_m2
-    stats.extrapolations = state.extrapolations
     stats.rays = prepared.rays.rays_cast - rays_before
     stats.seconds_total = time.perf_counter() - t_start
     return Solution(prepared=prepared, links=links, b=state.b, b_samples=state.b_samples,
