@@ -14,6 +14,11 @@ from .patches import Patches
 from .raytrace import RayScene, hemisphere_rays
 
 PROBE_SIDE = 3          # 3 x 3 stratified rays per patch
+# A side is sealed when fewer of its rays than this meet other geometry (a box standing on a
+# floor: its inside's rays meet the floor through the coincident bottom, about 13 %; a bowl's
+# inside sees the room with half of them) and almost none leave the scene.
+SEALED_OTHER = 0.25
+SEALED_ESCAPE = 0.01
 
 
 def probe_sides(patches: Patches, rays: RayScene, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -39,8 +44,10 @@ def drop_enclosed(patches: Patches, seed: int = 0) -> tuple[Patches, int]:
     """(patches without the enclosed sides, how many were dropped).
 
     A side of a connected piece (its front patches, or its back-facing twins) is *enclosed* when
-    every probe ray from every one of its patches meets the piece itself: the inside of a closed
-    double-sided shell (a bottle, the cavity of a hollow tub). No light can reach it unless a
+    its probe rays (all of its patches' together) meet the piece itself, with fewer than
+    SEALED_OTHER meeting other geometry and fewer than SEALED_ESCAPE leaving the scene: the
+    inside of a closed double-sided shell (a bottle, a crate on the floor, the cavity of a hollow
+    tub). No light can reach it unless a
     light sits inside, so a side is only dropped when no emitting patch lies within the piece's
     bounds and the other side of the piece is not enclosed too. Kept, such sides took light
     through cluster links (a cluster pushes what it receives to every member facing the way it
@@ -52,8 +59,10 @@ def drop_enclosed(patches: Patches, seed: int = 0) -> tuple[Patches, int]:
     comp = patches.component.astype(np.int64)
     side_key = comp * 2 + patches.is_back
     n_keys = int(side_key.max()) + 1
-    sealed = np.ones(n_keys, dtype=bool)
-    np.logical_and.at(sealed, side_key, (patches.escape == 0) & (patches.other == 0))
+    count = np.maximum(np.bincount(side_key, minlength=n_keys), 1)
+    other = np.bincount(side_key, patches.other, n_keys) / count
+    escape = np.bincount(side_key, patches.escape, n_keys) / count
+    sealed = (other < SEALED_OTHER) & (escape < SEALED_ESCAPE)
     emits = patches.exitance.max(axis=1) > 0
     # Pieces with an emitter within their bounds (a room shell around its lamp) stay whole.
     n_comp = int(comp.max()) + 1

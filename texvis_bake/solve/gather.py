@@ -225,8 +225,11 @@ def push_pull(order, parent, kind, nverts, normal, child_index, is_leaf, area, s
 # samples put it a few percent either side of the truth in ordinary scenes, and the energy
 # normalisation sets how much each patch sends; only beyond this slack is a leaf's intake cut.
 FORM_FACTOR_SLACK = 0.05
-# rho * (form factor sum) of any leaf stays below this: every sweep is then a contraction.
-CONTRACTION = 0.995
+# rho * (form factor sum) of any leaf stays below this: every sweep is then a contraction. It
+# only bites on surfaces of reflectance above 0.93 (white room: 16 % of the area above 0.9, some
+# at 1.0); 0.995 let the iteration crawl there (white room at draft: 79 sweeps in the last pass,
+# 62 s of sweeps at 0.98 against 97 s).
+CONTRACTION = 0.98
 
 
 def receiver_balance(f_elem: np.ndarray, f_clus: np.ndarray, f_tex: np.ndarray,

@@ -183,10 +183,11 @@ def _balance(h, links: Links, dirl: Directional, textures: ConvTextures | None, 
     }
 
 
-# Krylov subspace size of the restarted GMRES (each basis vector: one (n,3) float64 array).
-GMRES_RESTART = 12
+# Krylov subspace size of the restarted GMRES (each basis vector: one (n,3) float32 array).
+GMRES_RESTART = 24
 # Sweeps are plain (Jacobi) below this many; a longer solve goes to GMRES.
 JACOBI_SWEEPS = 3
+GMRES_AREA_WEIGHTED = True
 
 
 def _iterate(state: _State, links: Links, dirl: Directional, tol_abs: float, max_iter: int,
@@ -199,8 +200,9 @@ def _iterate(state: _State, links: Links, dirl: Directional, tol_abs: float, max
     the error by about the mean reflectance per sweep: in a closed white room (0.8-0.9) hundreds
     of sweeps. After JACOBI_SWEEPS the solve goes to restarted GMRES on that system (each Krylov
     step is one sweep; residuals measured with an area-weighted inner product), which needs a
-    few tens of sweeps; every restart measures the true change of one sweep for the stopping
-    rule, and the last sweep leaves ``state`` exactly as plain sweeps would."""
+    few tens of sweeps; a cycle ends early once its residual estimate has shrunk enough for the
+    tolerance, every restart measures the true change of one sweep for the stopping rule, and
+    the last sweep leaves ``state`` exactly as plain sweeps would."""
     nd = state.h.nodes
     n = nd.n
     order, par, child_index, is_leaf, split_elem = _tables(state.h)
@@ -239,8 +241,11 @@ def _iterate(state: _State, links: Links, dirl: Directional, tol_abs: float, max
     if sweeps >= max_iter:
         return sweeps, change
     # GMRES on (I - T) b = c, c = T 0 + c.
-    area = nd.area[:n]
-    w = np.sqrt(np.maximum(area, 1e-12 * max(float(area.mean()), 1e-300)))[:, None]   # inner product: area
+    if GMRES_AREA_WEIGHTED:
+        area = nd.area[:n]
+        w = np.sqrt(np.maximum(area, 1e-12 * max(float(area.mean()), 1e-300)))[:, None]   # inner product: area
+    else:
+        w = np.ones((n, 1))
     x = state.b.copy()
     sweep(np.zeros_like(x))
     c = state.b.copy()
@@ -265,23 +270,30 @@ def _iterate(state: _State, links: Links, dirl: Directional, tol_abs: float, max
         if m < 1:
             state.b[:] = fresh
             return sweeps, change
-        basis = [r / beta]
+        # Enough reduction of the (weighted) residual to bring the largest leaf change below
+        # the tolerance, if it shrinks in proportion; checked by the true sweep at the restart.
+        goal = 0.5 * tol_abs / change
+        basis = [(r / beta).astype(np.float32)]
         hess = np.zeros((m + 1, m))
         k_done = 0
+        y = np.zeros(0)
         for j in range(m):
-            u = apply(basis[j] / w) * w
+            u = apply(basis[j].astype(np.float64) / w) * w
             for i in range(j + 1):
                 hess[i, j] = float(np.vdot(basis[i], u))
                 u -= hess[i, j] * basis[i]
             hess[j + 1, j] = float(np.linalg.norm(u))
             k_done = j + 1
-            if hess[j + 1, j] <= 1e-14 * beta:
+            e1 = np.zeros(k_done + 1)
+            e1[0] = beta
+            y, *_ = np.linalg.lstsq(hess[:k_done + 1, :k_done], e1, rcond=None)
+            resid = float(np.linalg.norm(e1 - hess[:k_done + 1, :k_done] @ y))
+            if hess[j + 1, j] <= 1e-14 * beta or resid <= goal * beta:
                 break
-            basis.append(u / hess[j + 1, j])
-        e1 = np.zeros(k_done + 1)
-        e1[0] = beta
-        y = np.linalg.lstsq(hess[:k_done + 1, :k_done], e1, rcond=None)[0]
-        step = sum(yi * bi for yi, bi in zip(y, basis[:k_done]))
+            basis.append((u / hess[j + 1, j]).astype(np.float32))
+        step = np.zeros_like(x)
+        for yi, bi in zip(y, basis[:k_done]):
+            step += yi * bi
         x = x + step / w
         del basis
     return sweeps, change
