@@ -141,7 +141,7 @@ def bake_lightmap(solution, atlas: Atlas, tri_mask: np.ndarray | None = None) ->
     covered = face >= 0
     fid = face[covered].astype(np.int64)
     bc = bary[covered].astype(np.float64)
-    b = solution.evaluate(fid, bc, back=solution.shown_back(fid))
+    b = solution.evaluate(fid, bc, back=solution.hierarchy.patches.shown_back(fid))
     rho = scene.tri_reflectance()[fid]
     m = scene.tri_exitance()[fid]
     irr = np.where(rho > 0, (b - m) / np.where(rho > 0, rho, 1.0), 0.0)

@@ -45,32 +45,6 @@ class Solution:
         return sc.positions[sc.triangles[tri]]
 
     # ------------------------------------------------------------------ read-out
-    def shown_back(self, tri: np.ndarray) -> np.ndarray:
-        """(k,) bool for scene triangles ``tri``: a single lightmap texel shows the back patch.
-
-        A double-sided triangle has one texel for both sides; it shows the side that receives
-        more light (its patch's mean irradiance): the lit inside of a room whose walls were
-        modelled facing out, the outside of a hollow tub rather than its cavity. Where both get
-        the same, the side that looks into the scene (``Patches.shown_back``)."""
-        pt = self.hierarchy.patches
-        tri = np.asarray(tri, dtype=np.int64)
-        out = pt.shown_back(tri)
-        front, back = pt.tri_front[tri], pt.tri_back[tri]
-        both = (front >= 0) & (back >= 0)
-        if not np.any(both):
-            return out
-        lum = np.array([0.2126, 0.7152, 0.0722])
-        nd = self.hierarchy.nodes
-        node = self.hierarchy.patch_node
-        rho = np.maximum(pt.reflectance @ lum, 1e-12)
-        irr = np.maximum((self.b[node] - nd.exitance[node]) @ lum, 0.0) / rho
-        f, b = irr[front[both]], irr[back[both]]
-        differ = np.abs(f - b) > 1e-6 * np.maximum(f, b)
-        pick = out[both]
-        pick[differ] = b[differ] > f[differ]
-        out[both] = pick
-        return out
-
     def locate(self, face_ids: np.ndarray, barycentrics: np.ndarray, back: np.ndarray | None = None):
         """Leaf node (k,) containing each point and the point's parameters in that leaf (k,3)."""
         h = self.hierarchy
