@@ -168,3 +168,41 @@ def test_bench_scenes_bakes_a_scene_in_a_fresh_process(tmp_path, samples_dir, ca
     row = result["rows"][0]
     assert row["triangles"] > 0 and row["wall_s"] >= row["total_s"] > 0 and row["peak_gib"] > 0.05
     assert row["links"] > 0 and row["bytes_per_link"] > 0
+
+
+def test_cluster_samples_of_a_thin_floor_slab_lie_on_its_lit_top():
+    """A floor modelled as a 1 cm closed double-sided slab with nothing below it (the bathroom's
+    floor): its underside faces only the void. Its clusters' four receiving samples lie on
+    members that can receive light, the estimate scaled by their area share. Before, half the
+    samples fell on the underside: a random half of the floor's clusters saw the lamp with the
+    wrong side (a fifth of the bathroom floor's lit points got no direct light)."""
+    b = SceneBuilder("<thin slab floor>")
+    white = b.material("white", (RHO,) * 3)
+    lamp = b.material("lamp", (0.0, 0.0, 0.0), (LAMP,) * 3)
+    p, f = _box((0, ROOM / 2, 0), (ROOM, ROOM, ROOM), inward=True)
+    floor = np.all(np.abs(p[f][:, :, 1]) < 1e-9, axis=1)
+    b.add_mesh("walls", p, f[~floor], white)
+    slab = trimesh.creation.box(extents=(ROOM, 0.01, ROOM))
+    slab = slab.subdivide().subdivide().subdivide()
+    b.add_mesh("slab", np.asarray(slab.vertices) + (0, -0.005, 0), np.asarray(slab.faces), white, double_sided=True)
+    q = np.array([(-0.5, ROOM - 0.01, -0.5), (0.5, ROOM - 0.01, -0.5), (0.5, ROOM - 0.01, 0.5), (-0.5, ROOM - 0.01, 0.5)])
+    b.add_mesh("lamp", q, np.array([[0, 1, 2], [0, 2, 3]]), lamp, is_light=True)
+    prepared = prepare(b.build())
+    try:
+        h = prepared.hierarchy
+        nd = h.nodes
+        slab_id = list(prepared.scene.object_names).index("slab")
+        n = nd.n
+        obj = h.patches.object
+        lo, hi = nd.patch_lo[:n], np.maximum(nd.patch_hi[:n] - 1, 0)
+        clusters = np.nonzero((nd.kind[:n] == 1) & (obj[np.minimum(lo, len(obj) - 1)] == slab_id) & (obj[hi] == slab_id))[0]
+        assert len(clusters) > 4
+        # Underside facing the void; the top and the edges face the room.
+        up = nd.sample_n[clusters][:, :, 1]
+        assert np.all(up > -0.5), "a receiving sample lies on the slab's underside"
+        # The whole slab: its top is half its area (the underside the other half).
+        whole = clusters[np.argmax(nd.area[clusters])]
+        assert 0.45 < nd.sample_cover[whole] < 0.55
+        assert np.all(nd.sample_cover[clusters] > 0.45)
+    finally:
+        prepared.close()

@@ -33,7 +33,7 @@ def prepare(scene: Scene, threads: int = 0) -> Prepared:
     rays = RayScene(scene.triangle_vertices(), threads=threads)
     patches.escape, patches.other = probe_sides(patches, rays)
     patches, enclosed = drop_enclosed(patches)
-    h = build_hierarchy(patches)
+    h = build_hierarchy(patches, np.asarray(scene.directional.direction, dtype=np.float64).reshape(-1, 3))
     h.diagonal_m = scene.diagonal() or 1.0
     dl = scene.directional
     dirl = Directional(np.asarray(dl.direction).reshape(-1, 3), np.asarray(dl.irradiance_w_m2).reshape(-1, 3),

@@ -45,6 +45,8 @@ _FIELDS = {  # name: (trailing shape, dtype, fill)
     "samples": ((4, 3), np.float64, 0.0),
     "sample_w": ((4,), np.float64, 0.0),
     "sample_n": ((4, 3), np.float64, 0.0),
+    # Clusters: the area fraction their four samples stand for (members that can receive light).
+    "sample_cover": ((), np.float64, 1.0),
     "is_object": ((), bool, False),
 }
 
@@ -189,8 +191,10 @@ def _bvh(items: list, centroids: np.ndarray, is_object: bool) -> "_Tree":
     return _Tree(children, is_object)
 
 
-def build_hierarchy(patches: Patches) -> Hierarchy:
-    """Cluster tree over the patches (connected object pieces first) and the node table."""
+def build_hierarchy(patches: Patches, light_directions: np.ndarray | None = None) -> Hierarchy:
+    """Cluster tree over the patches (connected object pieces first) and the node table.
+    ``light_directions`` (k,3): travel directions of the directional lights (see
+    :func:`receiving_patches`)."""
     p = len(patches)
     cen = patches.centroid()
     # Level 1: each connected piece of an object.
@@ -277,7 +281,7 @@ def build_hierarchy(patches: Patches) -> Hierarchy:
     patch_node[pid] = elem
 
     # Cluster aggregates, children before parents (reverse breadth-first order).
-    _aggregate_clusters(nodes, n0, patches, patch_node)
+    _aggregate_clusters(nodes, n0, patches, patch_node, receiving_patches(patches, light_directions))
     # Clusters are numbered before any split element, so ids < n0 index this table.
     projected = projected_area(nodes.patch_lo[:n0], nodes.patch_hi[:n0], patches.normal, patches.area)
     planar = _planar(nodes, n0, patches)
@@ -305,7 +309,29 @@ def _planar(nd: Nodes, n0: int, patches: Patches) -> np.ndarray:
     return out
 
 
-def _aggregate_clusters(nd: Nodes, n0: int, patches: Patches, patch_node: np.ndarray) -> None:
+def receiving_patches(patches: Patches, light_directions: np.ndarray | None = None) -> np.ndarray:
+    """(p,) bool: patches that can receive light: some of their probe rays meet the scene
+    (``escape`` < 1), an emitter's bounding box reaches in front of them (nine probe rays can
+    miss a small lamp over an open floor), or a directional light shines on their side. The rest
+    (the underside of a floor slab, the outside of a closed room) face only the void."""
+    if patches.escape is None:
+        return np.ones(len(patches), dtype=bool)
+    out = patches.escape < 1.0
+    emits = patches.exitance.max(axis=1) > 0
+    if np.any(emits):
+        v, nv = patches.verts[emits], patches.nverts[emits]
+        pts = np.concatenate([v[:, :3].reshape(-1, 3), v[nv == 4, 3]])
+        lo, hi = pts.min(axis=0), pts.max(axis=0)
+        corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+        reach = (corners @ patches.normal.T).max(axis=0) - np.einsum("ij,ij->i", patches.centroid(), patches.normal)
+        out |= reach > 0.0
+    if light_directions is not None and len(light_directions):
+        out |= np.any(patches.normal @ np.asarray(light_directions, dtype=np.float64).reshape(-1, 3).T < 0.0, axis=1)
+    return out
+
+
+def _aggregate_clusters(nd: Nodes, n0: int, patches: Patches, patch_node: np.ndarray,
+                        receiving: np.ndarray) -> None:
     clusters = np.nonzero(nd.kind[:n0] == CLUSTER)[0]
     nd.lo[clusters] = np.inf
     nd.hi[clusters] = -np.inf
@@ -324,13 +350,26 @@ def _aggregate_clusters(nd: Nodes, n0: int, patches: Patches, patch_node: np.nda
     # Sample points at area quantiles 1/8, 3/8, 5/8, 7/8 of the range: in the patch the quantile
     # falls in, the centroid of the quarter it falls in (not the patch centroid: a cluster made of
     # one large patch gets four distinct points, and an object standing on the middle of a desk
-    # does not hide all of them).
-    cum = np.concatenate([[0.0], np.cumsum(patches.area)])
+    # does not hide all of them). Only over the members that can receive light: a thin slab's
+    # underside or a room's outside would take half the samples, see nothing and (as a random
+    # half of the clusters) get no light at all (the bathroom floor: a fifth of its lit points
+    # got no direct light). The estimate is then scaled by the area fraction sampled.
     lo, hi = nd.patch_lo[clusters], nd.patch_hi[clusters]
+    cum_a = np.concatenate([[0.0], np.cumsum(patches.area)])
+    w = patches.area * receiving
+    cum_w = np.concatenate([[0.0], np.cumsum(w)])
+    tot_a, tot_w = cum_a[hi] - cum_a[lo], cum_w[hi] - cum_w[lo]
+    use_w = tot_w > 1e-12 * np.maximum(tot_a, 1e-300)
+    nd.sample_cover[clusters] = np.where(use_w, tot_w / np.maximum(tot_a, 1e-300), 1.0)
     q = np.array([0.125, 0.375, 0.625, 0.875])
-    target = cum[lo][:, None] + q[None, :] * (cum[hi] - cum[lo])[:, None]
-    pick = np.clip(np.searchsorted(cum, target, side="right") - 1, lo[:, None], hi[:, None] - 1)
-    within = (target - cum[pick]) / np.maximum(patches.area[pick], 1e-300)
+    pick = np.empty((len(clusters), 4), dtype=np.int64)
+    within = np.empty((len(clusters), 4))
+    for cum, weight, sel in ((cum_w, w, use_w), (cum_a, patches.area, ~use_w)):
+        lo_s, hi_s = lo[sel], hi[sel]
+        target = cum[lo_s][:, None] + q[None, :] * (cum[hi_s] - cum[lo_s])[:, None]
+        pk = np.clip(np.searchsorted(cum, target, side="right") - 1, lo_s[:, None], hi_s[:, None] - 1)
+        pick[sel] = pk
+        within[sel] = (target - cum[pk]) / np.maximum(weight[pk], 1e-300)
     quarter = np.clip((4.0 * within).astype(np.int64), 0, 3)
     # A patch root element's own samples are the centroids of its quarters.
     nd.samples[clusters] = nd.samples[patch_node[pick], quarter]

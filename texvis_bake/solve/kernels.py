@@ -132,7 +132,7 @@ def _fine_mean(r, e, verts, nverts, normal, centre):
 
 @njit(cache=True, parallel=True)
 def geometric_terms(recv, emit, kind, verts, nverts, normal, centre, lo, hi, area, samples,
-                    sample_n, sample_w, projected, dirs, emit_samples, emit_sample_n,
+                    sample_n, sample_w, sample_cover, projected, dirs, emit_samples, emit_sample_n,
                     emit_sample_a, node_object, dir_direction, tol, corners, tri_residual):
     """(F, F_dev, F_hi, shape, curved) per link; F_hi == 0 means no transfer is possible.
 
@@ -272,7 +272,8 @@ def geometric_terms(recv, emit, kind, verts, nverts, normal, centre, lo, hi, are
                     # point with its own normal (a sample of the members' mean irradiance).
                     if _dot(samples[r, k] - centre[e], normal[e]) > 0.0:
                         fi = point_polygon(samples[r, k], sample_n[r, k], verts[e], nverts[e])
-                est += 0.25 * fi
+                # The samples stand for the members that can receive (sample_cover of the area).
+                est += 0.25 * sample_cover[r] * fi
                 mx = max(mx, fi)
         else:
             fk = np.zeros(4)

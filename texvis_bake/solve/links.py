@@ -55,7 +55,7 @@ def geometric_terms(h: Hierarchy, recv: np.ndarray, emit: np.ndarray, dirl: Dire
         np.ascontiguousarray(recv, dtype=np.int64), np.ascontiguousarray(emit, dtype=np.int64),
         nd.kind[:n], nd.verts[:n], nd.nverts[:n], nd.normal[:n], nd.centre[:n], nd.lo[:n],
         nd.hi[:n], nd.area[:n], nd.samples[:n], nd.sample_n[:n], nd.sample_w[:n],
-        h.projected, DIRS, emission[0][:n], emission[1][:n], emission[2][:n],
+        nd.sample_cover[:n], h.projected, DIRS, emission[0][:n], emission[1][:n], emission[2][:n],
         h.node_object(), dirs,
         1e-9 * h.diagonal_m, CORNERS, TRI_RESIDUAL)
 
