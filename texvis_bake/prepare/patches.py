@@ -59,8 +59,9 @@ class Patches:
         return self.verts[:, :3].sum(1) / 3.0 * (nv == 3) + self.verts.sum(1) / 4.0 * (nv == 4)
 
     def permuted(self, order: np.ndarray) -> "Patches":
-        """The same patches renumbered: new patch i is old patch ``order[i]``."""
-        inv = np.empty_like(order)
+        """The patches renumbered: new patch i is old patch ``order[i]``; patches not in
+        ``order`` are removed (the triangle sides they covered become -1)."""
+        inv = np.full(len(self), -1, dtype=np.int64)
         inv[order] = np.arange(len(order))
         remap = lambda t: np.where(t >= 0, inv[np.maximum(t, 0)], -1)  # noqa: E731
         return Patches(self.verts[order], self.nverts[order], self.normal[order], self.area[order],

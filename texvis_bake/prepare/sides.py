@@ -75,10 +75,11 @@ def drop_enclosed(patches: Patches, seed: int = 0) -> tuple[Patches, int]:
     pair[: n_keys] = sealed
     pair = pair.reshape(n_comp, 2)
     lit_inside = np.zeros(n_comp, dtype=bool)
-    if np.any(emits):
-        pts = patches.centroid()[emits]
-        for c in np.nonzero(pair.any(axis=1))[0]:
-            lit_inside[c] = bool(np.any(np.all((pts >= lo[c]) & (pts <= hi[c]), axis=1)))
+    cand = np.nonzero(pair.any(axis=1))[0]
+    pts = patches.centroid()[emits]
+    for i in range(0, len(pts), 64):                 # (64, candidates, 3) booleans at a time
+        q = pts[i:i + 64, None, :]
+        lit_inside[cand] |= np.all((q >= lo[cand]) & (q <= hi[cand]), axis=2).any(axis=0)
     both = pair[:, 0] & pair[:, 1]
     drop_key = pair & ~both[:, None] & ~lit_inside[:, None]
     drop = drop_key.reshape(-1)[side_key] & ~emits
@@ -90,12 +91,4 @@ def drop_enclosed(patches: Patches, seed: int = 0) -> tuple[Patches, int]:
     k = int(drop.sum())
     if k == 0:
         return patches, 0
-    keep = np.nonzero(~drop)[0]
-    new_id = np.full(n, -1, dtype=np.int64)
-    new_id[keep] = np.arange(len(keep))
-    remap = lambda t: np.where(t >= 0, new_id[np.maximum(t, 0)], -1)  # noqa: E731
-    out = Patches(patches.verts[keep], patches.nverts[keep], patches.normal[keep], patches.area[keep],
-                  patches.reflectance[keep], patches.exitance[keep], patches.object[keep], patches.component[keep],
-                  patches.smooth_group[keep], patches.is_back[keep], remap(patches.tri_front), remap(patches.tri_back),
-                  patches.tri_corner, patches.escape[keep], patches.other[keep])
-    return out, k
+    return patches.permuted(np.nonzero(~drop)[0]), k

@@ -55,9 +55,11 @@ class Solution:
         patch = pt.tri_front[tri].copy()
         corner = pt.tri_corner[tri].astype(np.int64)
         # A triangle whose front side was dropped as enclosed has only its back.
-        only_back = patch < 0
-        if back is not None or np.any(only_back):
-            b = ((np.asarray(back, dtype=bool) if back is not None else False) | only_back) & (pt.tri_back[tri] >= 0)
+        b = patch < 0
+        if back is not None:
+            b |= np.asarray(back, dtype=bool)
+        b &= pt.tri_back[tri] >= 0
+        if np.any(b):
             patch[b] = pt.tri_back[tri[b]]
             quad_b = b & (pt.nverts[patch] == 4)
             tri_b = b & (pt.nverts[patch] == 3)
