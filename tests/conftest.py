@@ -12,6 +12,14 @@ _TMP_HOME = tempfile.mkdtemp(prefix="texvis-test-home-")
 os.environ["HOME"] = _TMP_HOME
 os.environ["XDG_CACHE_HOME"] = os.path.join(_TMP_HOME, ".cache")
 
+# The convolution planner refuses links whose predicted FFT time passes t_max, with a machine
+# constant timed on first use (solve.convolution.cost); timed inside a busy test session it moved
+# by +-40 % with test order and flipped links near the limit. Tests use one fixed constant (the
+# 2-core CI machine's) so their results do not depend on what ran before them.
+from texvis_bake.solve.convolution import cost as _fft_cost  # noqa: E402
+
+_fft_cost._cached = 5.0e-10
+
 # Property tests draw the same examples every run (a CI failure reproduces); the long fuzz run
 # (TEXVIS_FUZZ_EXAMPLES) draws new ones.
 from hypothesis import settings as _hsettings  # noqa: E402
