@@ -144,3 +144,108 @@ def test_unwrapping_many_times_does_not_crash_xatlas():
     e1, e2 = charts[1][:, 1] - charts[1][:, 0], charts[1][:, 2] - charts[1][:, 0]
     area = 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]).sum()
     assert abs(area - 6.0) < 0.06, area
+
+
+def _floor_and_rod():
+    """A 4 m x 4 m floor with a 2 cm thick, 1 m long rod standing on it, under a lamp."""
+    import trimesh
+
+    from texvis_bake.scene import SceneBuilder
+
+    b = SceneBuilder("<rod on a floor>")
+    white = b.material("white", (0.5,) * 3)
+    lamp = b.material("lamp", (0.0,) * 3, (5.0,) * 3)
+    q = np.array([(-2, 0, -2), (-2, 0, 2), (2, 0, 2), (2, 0, -2)], dtype=float)
+    b.add_mesh("floor", q, np.array([[0, 1, 2], [0, 2, 3]]), white)
+    rod = trimesh.creation.cylinder(radius=0.01, height=1.0, sections=12)
+    b.add_mesh("rod", np.asarray(rod.vertices)[:, [0, 2, 1]] + (0, 0.5, 0), np.asarray(rod.faces), white)
+    b.add_mesh("lamp", q * 0.1 + (0, 2.0, 0), np.array([[0, 2, 1], [0, 3, 2]]), lamp, is_light=True)
+    return b.build()
+
+
+def _texels_per_m(scene, atlas, name):
+    """An object's density in the packed atlas: the square root of its UV area in texels over
+    its surface area."""
+    o = scene.object_names.index(name)
+    ids = np.nonzero(scene.tri_object == o)[0]
+    uv = atlas.uv_texels()[ids]
+    e1, e2 = uv[:, 1] - uv[:, 0], uv[:, 2] - uv[:, 0]
+    texels = 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]).sum()
+    return float(np.sqrt(texels / scene.triangle_areas()[ids].sum()))
+
+
+def test_thin_objects_get_their_minimum_of_texels_within_the_budget():
+    """The rod is about 1 texel across at the automatic density of a 256^2 atlas; asked for 4
+    texels across its width (1.2 x its 2 cm diameter), it gets them, the floor's density drops
+    by what they cost (the atlas keeps its texel count within 3 %), and the report lists no
+    under-sampled object; in an atlas too small for it, it is listed."""
+    from texvis_bake.bake.atlas import object_shapes
+    from texvis_bake.bake.lightmap import auto_density
+
+    scene = _floor_and_rod()
+    mask = receiving_triangles(scene)
+    d = auto_density(scene, mask, 256)
+    plain = build_atlas(scene, d, 1024, 2, tri_mask=mask)
+    raised = build_atlas(scene, d, 1024, 2, tri_mask=mask, min_texels_across=4.0, keep_budget=True)
+    rod = scene.object_names.index("rod")
+    _, width = object_shapes(scene.positions, scene.triangles, [np.nonzero(scene.tri_object == rod)[0]])
+    assert width[0] == pytest.approx(0.02 * np.sqrt(1.5), rel=0.05)
+    assert width[0] * _texels_per_m(scene, plain, "rod") < 1.5
+    assert width[0] * _texels_per_m(scene, raised, "rod") >= 4.0
+    assert raised.charts["under_sampled_objects"] == 0 and raised.charts["objects_raised"] == 1
+    assert raised.texels_per_m < 0.99 * plain.texels_per_m
+    assert _texels_per_m(scene, raised, "floor") < _texels_per_m(scene, plain, "floor")
+
+    def texels(a):
+        return sum(_texels_per_m(scene, a, n) ** 2 * scene.triangle_areas()[scene.tri_object == k].sum()
+                   for k, n in enumerate(scene.object_names) if n != "lamp")
+
+    assert texels(raised) == pytest.approx(texels(plain), rel=0.03)
+    # An explicit density is kept for the floor and the rod is raised on top.
+    explicit = build_atlas(scene, d, 1024, 2, tri_mask=mask, min_texels_across=4.0)
+    assert explicit.texels_per_m == pytest.approx(d) and explicit.charts["under_sampled_objects"] == 0
+    small = build_atlas(scene, d, 32, 1, tri_mask=mask, min_texels_across=4.0)
+    assert small.charts["under_sampled_objects"] == 1 and small.charts["under_sampled"][0]["object"] == "rod"
+
+
+def test_xatlas_call_that_hangs_is_run_again_then_refused(tmp_path, monkeypatch):
+    """A worker that does not answer within its time limit is killed and the call run once more;
+    two in a row raise BakeError (a hung xatlas must not hang the bake)."""
+    import sys
+
+    from texvis_bake.bake import xatlas_jobs
+    from texvis_bake.errors import BakeError
+
+    marker = tmp_path / "hung_once"
+    script = tmp_path / "worker.py"
+    script.write_text("import os, sys, time\n"
+                      f"m = {str(marker)!r}\n"
+                      "if not os.path.exists(m):\n"
+                      "    open(m, 'w').close(); time.sleep(60)\n"
+                      "from texvis_bake.bake.xatlas_jobs import _worker_main\n_worker_main()\n")
+    monkeypatch.setattr(xatlas_jobs, "worker_command", lambda: [sys.executable, str(script)])
+    monkeypatch.setattr(xatlas_jobs, "SECONDS_BASE", 3.0)
+    box = (np.array([(0, 0, 0), (1, 0, 0), (0, 1, 0), (0, 0, 1)], dtype=float),
+           np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]], dtype=np.uint32))
+    workers = xatlas_jobs.XatlasWorkers(1)
+    charts = workers.charts([box])
+    assert workers.retries == 1 and marker.exists()
+    assert charts[0].shape == (4, 3, 2) and np.isfinite(charts[0]).all()
+    monkeypatch.setattr(xatlas_jobs, "worker_command", lambda: [sys.executable, "-c", "import time; time.sleep(60)"])
+    with pytest.raises(BakeError, match="twice"):
+        xatlas_jobs.XatlasWorkers(1).charts([box])
+
+
+def test_cli_warns_of_under_sampled_objects(tmp_path, samples_dir, capsys):
+    from texvis_bake.cli import main
+
+    rc = main(["bake", str(samples_dir / "occluder_floor.usda"), "-o", str(tmp_path / "o.usda"),
+               "--texels-per-m", "64", "--atlas-max-size", "16", "--report", str(tmp_path / "r.json"), "-q"])
+    assert rc == 0
+    import json
+
+    info = json.loads((tmp_path / "r.json").read_text())["lightmap"]
+    assert info["charts"]["under_sampled_objects"] >= 1
+    err = capsys.readouterr().err
+    assert "warning: lightmap:" in err and "under 4 texels across" in err
+    assert info["warnings"] and info["warnings"][0] in err

@@ -146,6 +146,8 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"baked {r['input']['file']} -> {r['output']}: {h['leaf_elements']:,} elements, "
                       f"{h['links']['total']:,} links ({conv} convolution), {r['solve']['iterations']} "
                       f"iterations, {r['times_s']['total']:.2f} s")
+                for w in r.get("lightmap", {}).get("warnings", []):
+                    print(f"texvis-bake: warning: {w}", file=sys.stderr)
             return 0
         if args.command == "preview":
             from .preview.render import parse_size, preview_file

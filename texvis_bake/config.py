@@ -156,6 +156,13 @@ class LightmapOptions:
         None, "1/m", "Lightmap texel density. Default: about a 1024^2 atlas for the scene's "
         "receiving area; lowered when the charts would not fit atlas_max_size.", minimum=1e-9)
     atlas_max_size: int = param(4096, "", "Largest atlas side in texels.", minimum=16, maximum=16384)
+    min_texels_across: float = param(
+        4.0, "texels", "Texels across the narrowest object: an object narrower than this at the "
+        "base density (a baluster, handle or pipe; its width is the middle extent of its surface's "
+        "second moments) gets a higher density, up to 4096 texels and 256x per object. With the "
+        "automatic density the base density is lowered to pay for them (the atlas keeps its texel "
+        "count, at most half of it for raised objects). Objects left under it are listed in the "
+        "report and warned of. 0 turns it off.", minimum=0.0, maximum=64.0)
     padding: int = param(2, "", "Texels between charts (filled by dilation).", minimum=1, maximum=16)
     reuse_uv: bool = param(
         False, "", "Use the input's second UV set (USD primvars:st1, glTF TEXCOORD_1) as the lightmap "

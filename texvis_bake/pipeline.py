@@ -140,7 +140,21 @@ def build_lightmap_atlas(opts: LightmapOptions, threads: int, scene, mask, densi
     """The atlas: the input's second UV set when asked (``reuse_uv``), else xatlas charts."""
     if opts.reuse_uv:
         return atlas_from_uvs(scene, density, opts.atlas_max_size, opts.padding, mask)
-    return build_atlas(scene, density, opts.atlas_max_size, opts.padding, threads, mask)
+    return build_atlas(scene, density, opts.atlas_max_size, opts.padding, threads, mask,
+                       min_texels_across=opts.min_texels_across, keep_budget=opts.texels_per_m is None)
+
+
+def _atlas_warnings(atlas) -> list[str]:
+    """One line for the under-sampled objects of the atlas, if any."""
+    st = atlas.charts
+    if not st.get("under_sampled_objects"):
+        return []
+    names = ", ".join(f"{u['object']} ({u['texels_across']:.2g})" for u in st["under_sampled"][:3])
+    more = st["under_sampled_objects"] - min(3, len(st["under_sampled"]))
+    want = st["min_texels_across"] or 1.0
+    return [f"lightmap: {st['under_sampled_objects']} object(s) under {want:g} texels across: "
+            f"{names}" + (f" and {more} more" if more > 0 else "")
+            + " (raise --texels-per-m or --atlas-max-size)"]
 
 
 def bake_lightmap_files(opts: LightmapOptions, threads: int, solution, path: Path, times: dict,
@@ -177,5 +191,6 @@ def bake_lightmap_files(opts: LightmapOptions, threads: int, solution, path: Pat
             "filled_fraction": float(lm.filled.mean()),
             "covered_texels": int(lm.covered.sum()), "charts_cached": atlas.charts_cached,
             "charts_computed": atlas.charts_computed, "png_scale_w_m2": scale,
+            "charts": atlas.charts, "warnings": _atlas_warnings(atlas),
             "layout": "input UV set 1" if opts.reuse_uv else "xatlas",
             "holds": "irradiance W/m^2 (light the renderer multiplies by albedo; emission not included)"}, lm

@@ -8,9 +8,13 @@ and depends only on geometry:
    cached on disk under ``$XDG_CACHE_HOME/texvis-bake/charts/`` by a hash of the object's vertex
    positions and triangles, so a re-bake with new lighting does not re-unwrap. Each uncached
    object gets its own small xatlas atlas (several meshes in one atlas crash xatlas at random,
-   see :func:`object_charts`). (xatlas runs single-threaded here and holds the GIL; worker
-   processes were measured slower at 70k triangles.)
-2. **Packing**: all charts of all objects go to one xatlas atlas as UV meshes at the requested
+   see :func:`object_charts`). Every xatlas call runs in a worker process
+   (:mod:`.xatlas_jobs`): two at once, and one that hangs or crashes is run again.
+2. **Density per object**: an object narrower than ``min_texels_across`` texels at the base
+   density (a baluster, a handle, a pipe) gets a higher density, up to that many texels across
+   its width; with the automatic density the base density is lowered to pay for it, so the atlas
+   keeps its texel count (:func:`object_densities`). The report lists objects left under-sampled.
+3. **Packing**: all charts of all objects go to one xatlas atlas as UV meshes at the base
    texel density; when they would not fit the maximum size, the density is lowered until they do.
 
 The result, :class:`Atlas`, is plain data: per-triangle-corner UVs of every scene triangle.
@@ -20,13 +24,14 @@ from __future__ import annotations
 import hashlib
 import math
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from ..cache import cache_root
 from ..errors import BakeError
+from .xatlas_jobs import XatlasWorkers, object_charts  # noqa: F401  (object_charts: re-exported)
 
 CHARTS_VERSION = 3           # bump when the chart computation changes (invalidates the cache)
 
@@ -44,6 +49,7 @@ class Atlas:
     padding: int
     charts_cached: int = 0
     charts_computed: int = 0
+    charts: dict = field(default_factory=dict)
 
     def uv_texels(self) -> np.ndarray:
         """(t,3,2) corners in texel units (x right, y down)."""
@@ -68,41 +74,7 @@ def _key(pos: np.ndarray, tris: np.ndarray) -> str:
     return h.hexdigest()[:32]
 
 
-OBJECT_ATLAS_SIDE = 64.0     # texels: the side each object's own chart atlas is scaled to
-
-
-def object_charts(meshes: list[tuple[np.ndarray, np.ndarray]]) -> list[np.ndarray]:
-    """Chart coordinates in meters, (t,3,2) float32 per welded mesh.
-
-    One xatlas atlas per mesh. All meshes in one atlas (one packing instead of one per object)
-    was faster but crashes xatlas 0.0.11 at random: two 12-triangle boxes unwrapped together
-    segfaulted within 150-300 repeats, every hard-case scene within 300, while single meshes
-    ran 3,000 repeats clean (measured 2026-12-13; a bake could die 1 time in a few hundred).
-    Each mesh is scaled so that its charts pack into about ``OBJECT_ATLAS_SIDE``^2 texels: the
-    chart step sees the same numbers at any scene scale and the packing stays small; the
-    density is divided out.
-    """
-    import xatlas
-
-    out = []
-    for pos, tris in meshes:
-        area = float(0.5 * np.linalg.norm(np.cross(pos[tris[:, 1]] - pos[tris[:, 0]],
-                                                   pos[tris[:, 2]] - pos[tris[:, 0]]), axis=1).sum())
-        density = math.sqrt(2.0 * OBJECT_ATLAS_SIDE ** 2 / max(area, 1e-30))
-        atlas = xatlas.Atlas()
-        atlas.add_mesh(np.ascontiguousarray(pos * density, dtype=np.float32), np.ascontiguousarray(tris))
-        pack = xatlas.PackOptions()
-        pack.texels_per_unit = 1.0
-        pack.padding = 1
-        atlas.generate(pack_options=pack)
-        size = np.array([atlas.width, atlas.height], dtype=np.float64)
-        vmap, idx, uv = atlas[0]
-        # xatlas splits vertices along seams; its index buffer keeps the input triangle order.
-        out.append((uv.astype(np.float64) * size / density)[idx].astype(np.float32))
-    return out
-
-
-def _all_charts(scene, threads: int) -> tuple[list[np.ndarray], list[np.ndarray], int, int]:
+def _all_charts(scene, workers: XatlasWorkers) -> tuple[list[np.ndarray], list[np.ndarray], int, int]:
     """Per object: (scene triangle ids, chart UVs in meters); and cache hit/miss counts."""
     tri_ids, jobs, keys, charts = [], [], [], []
     for o in range(len(scene.object_names)):
@@ -124,9 +96,8 @@ def _all_charts(scene, threads: int) -> tuple[list[np.ndarray], list[np.ndarray]
             charts.append(None)
         if charts[-1] is None:
             missing.append(i)
-    for i, c in zip(missing, object_charts([jobs[i] for i in missing])):
+    for i, c in zip(missing, workers.charts([jobs[i] for i in missing])):
         charts[i] = c
-    del threads                   # single process on purpose (see the module docstring)
     for i in missing:
         try:
             root.mkdir(parents=True, exist_ok=True)
@@ -143,47 +114,139 @@ def _uv_area(c: np.ndarray) -> float:
     return float(0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]).sum())
 
 
+def object_shapes(positions: np.ndarray, triangles: np.ndarray, tri_ids: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """Per object (a list of its triangle ids): surface area (m^2) and width (m), the middle
+    extent of the box with the same area-weighted second moments as its surface (a rod's or
+    pipe's diameter x 1.2, a panel's shorter side; a thin sheet's thickness does not count).
+    Chart shapes would not do: xatlas cuts a bevelled sofa into hundreds of 1 cm strips."""
+    n = len(tri_ids)
+    obj = np.concatenate([np.full(len(ids), k) for k, ids in enumerate(tri_ids)])
+    v = positions[triangles[np.concatenate(tri_ids)]]               # (t,3,3)
+    area = 0.5 * np.linalg.norm(np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0]), axis=1)
+    a_o = np.bincount(obj, area, n)
+    safe = np.maximum(a_o, 1e-300)
+    centre = np.stack([np.bincount(obj, area * v[:, :, k].mean(axis=1), n) for k in range(3)], axis=1) / safe[:, None]
+    v = v - centre[obj][:, None, :]
+    s = v.sum(axis=1)
+    # Second moments of a triangle about the origin: A/12 (sum_i v_i v_i^T + s s^T).
+    m2 = (area[:, None, None] / 12.0) * (np.einsum("tij,tik->tjk", v, v) + np.einsum("tj,tk->tjk", s, s))
+    cov = np.zeros((n, 3, 3))
+    for j in range(3):
+        for k in range(3):
+            cov[:, j, k] = np.bincount(obj, m2[:, j, k], n) / safe
+    lam = np.linalg.eigvalsh(cov)                                     # ascending
+    return a_o, np.sqrt(12.0 * np.maximum(lam[:, 1], 0.0))
+
+
+BOOST_MAX_TEXELS = 4096.0    # a raised object grows to at most this many texels
+BOOST_SHARE_MAX = 0.5        # boosted charts take at most this share of an automatic budget
+BOOST_FACTOR_MAX = 256.0     # and at most this many times the base density
+
+
+def _texel_side(area: np.ndarray, width: np.ndarray, density: float, min_across: float) -> np.ndarray:
+    """Texels per meter each object gets at base ``density``: at least ``min_across`` texels
+    across its width, unless that would make it larger than ``BOOST_MAX_TEXELS`` or raise its
+    density more than ``BOOST_FACTOR_MAX`` times."""
+    want = min_across / np.maximum(width, 1e-300)
+    cap = np.minimum(np.sqrt(BOOST_MAX_TEXELS / np.maximum(area, 1e-300)), BOOST_FACTOR_MAX * density)
+    return np.maximum(np.minimum(want, cap), density)
+
+
+def object_densities(area: np.ndarray, width: np.ndarray, density: float, min_across: float,
+                     keep_budget: bool) -> tuple[np.ndarray, float, float]:
+    """Per object texels per meter, the base density and the texels-across minimum reached.
+    With ``keep_budget`` (automatic density) the atlas keeps the texel count it would have at
+    ``density`` without raised objects: the base density is lowered to pay for them, by
+    at most a factor sqrt(1 - ``BOOST_SHARE_MAX``), and the minimum is lowered where even that
+    does not pay for it."""
+    if min_across <= 0 or len(area) == 0:
+        return np.full(len(area), density), density, 0.0
+    if not keep_budget:
+        return _texel_side(area, width, density, min_across), density, min_across
+    budget = density ** 2 * area.sum()
+
+    def texels(d, m):
+        return float((area * _texel_side(area, width, d, m) ** 2).sum())
+
+    lo = density * math.sqrt(1.0 - BOOST_SHARE_MAX)
+    m = min_across
+    if texels(lo, m) > budget:            # the minimum itself does not fit: lower it
+        m_lo, m_hi = 0.0, m
+        for _ in range(40):
+            mid = 0.5 * (m_lo + m_hi)
+            m_lo, m_hi = (mid, m_hi) if texels(lo, mid) <= budget else (m_lo, mid)
+        m = m_lo
+        base = lo
+    else:
+        d_lo, d_hi = lo, density
+        for _ in range(40):
+            mid = 0.5 * (d_lo + d_hi)
+            d_lo, d_hi = (mid, d_hi) if texels(mid, m) <= budget else (d_lo, mid)
+        base = d_lo
+    return _texel_side(area, width, base, m), base, m
+
+
 def build_atlas(scene, texels_per_m: float, max_size: int = 4096, padding: int = 2,
-                threads: int = 0, tri_mask: np.ndarray | None = None) -> Atlas:
+                threads: int = 0, tri_mask: np.ndarray | None = None, min_texels_across: float = 0.0,
+                keep_budget: bool = False) -> Atlas:
     """Charts for every object (cached), packed into one atlas of at most ``max_size`` texels a
     side at ``texels_per_m`` (lowered when needed). ``tri_mask`` (t,) bool limits which
-    triangles get texels (others get UV 0)."""
-    import xatlas
-
-    threads = threads or (os.cpu_count() or 1)
-    tri_ids, charts, hits, misses = _all_charts(scene, threads)
+    triangles get texels (others get UV 0). Objects narrower than ``min_texels_across`` texels
+    get a higher density (see :func:`object_densities`; ``keep_budget`` for an automatic
+    density)."""
+    workers = XatlasWorkers(threads)
+    tri_ids, charts, hits, misses = _all_charts(scene, workers)
     uv = np.zeros((scene.n_triangles, 3, 2))
-    parts = []
+    parts, objects = [], []
     for ids, c in zip(tri_ids, charts):
         keep = np.ones(len(ids), bool) if tri_mask is None else tri_mask[ids]
         if np.any(keep):
             parts.append((ids[keep], c[keep]))
+            objects.append(int(scene.tri_object[ids[0]]))
     if not parts:
         return Atlas(uv, 1, 1, texels_per_m, padding, hits, misses)
-    chart_area = sum(_uv_area(c) for _, c in parts)
+    area, width = object_shapes(scene.positions, scene.triangles, [ids for ids, _ in parts])
+    side, base, reached = object_densities(area, width, texels_per_m, min_texels_across, keep_budget)
+    # Charts in meters scaled by the object's density over the base density.
+    scaled = [(c * (side[k] / base)).astype(np.float32) for k, (_, c) in enumerate(parts)]
+    chart_area = sum(_uv_area(c) for c in scaled)
     # Charts fill about half of a packed atlas: start at a density that can fit.
-    density = min(texels_per_m, math.sqrt(0.5 * max_size ** 2 / max(chart_area, 1e-12)))
+    density = min(base, math.sqrt(0.5 * max_size ** 2 / max(chart_area, 1e-12)))
     for _ in range(12):
-        atlas = xatlas.Atlas()
-        for _, c in parts:
-            flat = c.reshape(-1, 2).astype(np.float32)
-            atlas.add_uv_mesh(flat, np.arange(len(flat), dtype=np.uint32).reshape(-1, 3))
-        pack = xatlas.PackOptions()
-        pack.texels_per_unit = density
-        pack.padding = padding
-        pack.bilinear = True
-        atlas.generate(pack_options=pack)
+        w, h, count, puv = workers.pack(scaled, density, padding)
         # xatlas grows one atlas as needed (a fixed ``resolution`` would force that size).
-        if atlas.atlas_count == 1 and atlas.width <= max_size and atlas.height <= max_size:
+        if count == 1 and w <= max_size and h <= max_size:
             break
-        density *= 0.9 * max_size / max(atlas.width, atlas.height, max_size + 1)
+        density *= 0.9 * max_size / max(w, h, max_size + 1)
     else:
         raise BakeError(f"the charts do not fit one {max_size}^2 atlas")
-    w, h = int(atlas.width), int(atlas.height)
-    for m, (ids, _) in enumerate(parts):
-        vmap, idx, puv = atlas[m]
-        uv[ids] = puv.astype(np.float64)[idx]
-    return Atlas(uv, w, h, density, padding, hits, misses)
+    for (ids, _), p in zip(parts, puv):
+        uv[ids] = p
+    across = width * side * (density / base)
+    stats = _density_report(scene, objects, area, across, side > base * (1 + 1e-9), min_texels_across,
+                            reached * density / base)
+    stats["xatlas_retries"] = workers.retries
+    return Atlas(uv, w, h, density, padding, hits, misses, stats)
+
+
+UNDER_SAMPLED_LISTED = 10
+
+
+def _density_report(scene, objects: list[int], area: np.ndarray, across: np.ndarray, raised: np.ndarray,
+                    min_across: float, reached: float) -> dict:
+    """The report's view of the density per object: how many were raised, and the objects
+    left under the minimum texels across (or under 1 when the minimum is off)."""
+    want = min_across if min_across > 0 else 1.0
+    under = np.nonzero(across < want * (1 - 1e-6))[0]
+    under = under[np.argsort(across[under])]
+    return {"objects": len(objects), "min_texels_across": float(min_across),
+            "min_texels_across_reached": float(min(reached, min_across)),
+            "texels_across_p10_p50": [float(np.percentile(across, 10)), float(np.percentile(across, 50))],
+            "objects_raised": int(raised.sum()),
+            "area_share_raised": float(area[raised].sum() / max(area.sum(), 1e-300)),
+            "under_sampled_objects": int(len(under)),
+            "under_sampled": [{"object": scene.object_names[objects[k]], "texels_across": float(across[k])}
+                              for k in under[:UNDER_SAMPLED_LISTED]]}
 
 
 def atlas_from_uvs(scene, texels_per_m: float, max_size: int = 4096, padding: int = 2,

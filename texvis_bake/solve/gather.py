@@ -246,7 +246,7 @@ def receiver_balance(f_elem: np.ndarray, f_clus: np.ndarray, f_tex: np.ndarray,
     scaled to fit, then (rarely) the element part; convolution links, exact shadows of direct
     light, are kept. Each leaf then gathers less than CONTRACTION / rho of the largest radiosity,
     so every sweep is a contraction and the iteration converges."""
-    cap = np.minimum(1.0 + FORM_FACTOR_SLACK, CONTRACTION / np.maximum(rho_max, 1e-300))
+    cap = np.minimum(1.0 + FORM_FACTOR_SLACK, CONTRACTION / np.maximum(rho_max, 1e-12))
     room = np.maximum(cap - f_tex, 0.0)
     gain = np.ones_like(f_elem)
     gain_a = np.ones_like(f_elem)
