@@ -39,6 +39,26 @@ def test_reference_direct_light_matches_point_form_factor():
     assert np.all(direct.stderr[:, 0] < 0.01 * want)
 
 
+def test_reference_direct_light_on_the_back_of_a_double_sided_floor():
+    """A double-sided floor whose front faces away from the lamp: the direct estimate of its
+    back side (``back``) is the front-facing one of the test above, and its front gets none."""
+    b = SceneBuilder("<direct, back>")
+    emit = b.material("e", (0, 0, 0), (10.0, 10.0, 10.0))
+    floor = b.material("f", (0.5, 0.5, 0.5))
+    b.add_mesh("floor", [[-1, 0, -1], [1, 0, -1], [1, 0, 1], [-1, 0, 1]], [[0, 1, 2], [0, 2, 3]], floor,
+               double_sided=True)
+    b.add_mesh("light", [[-0.2, 1, -0.2], [0.2, 1, -0.2], [0.2, 1, 0.2], [-0.2, 1, 0.2]],
+               [[0, 1, 2], [0, 2, 3]], emit, is_light=True)
+    est = ReferenceEstimator(b.build())
+    tri = np.array([0, 1])
+    bary = np.array([[0.2, 0.4, 0.4], [0.3, 0.3, 0.4]])
+    back = est.direct_radiosity(tri, bary, samples=2000, seed=4, back=np.array([True, True]))
+    front = est.direct_radiosity(tri, bary, samples=2000, seed=4, back=np.array([False, False]))
+    full = est.radiosity(tri, bary, samples=2000, seed=3, max_depth=1, back=np.array([True, True]))
+    assert np.all(front.radiosity == 0.0) and np.all(back.radiosity[:, 0] > 0.1)
+    assert np.allclose(back.radiosity, full.radiosity, rtol=0.03)
+
+
 @pytest.fixture(scope="module")
 def cornell():
     scene = read_scene(SAMPLES / "cornell_box.usda")

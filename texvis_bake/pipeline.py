@@ -11,7 +11,7 @@ from pathlib import Path
 
 from .bake.vertex_colors import bake_vertex_colors
 from .bake.asset import build_asset
-from .bake.atlas import atlas_from_uvs, build_atlas
+from .bake.atlas import ChartJob, atlas_from_uvs, build_atlas
 from .bake.lightmap import auto_density, bake_lightmap, png_scale_w_m2, receiving_triangles
 from .config import BakeJob, LightmapOptions, quality_factor
 from .errors import ConfigError, WriteError
@@ -79,9 +79,16 @@ def run_bake(job: BakeJob, progress: Progress | None = None, scene=None) -> Bake
     if not scene.has_light() and not job.load.allow_no_lights:
         raise ConfigError(f"{job.scene}: the scene has no light and no emissive surface; it would "
                           "bake black (pass --allow-no-lights to bake it anyway)")
+    # The xatlas unwrap needs only the geometry: one worker process runs it during the solve.
+    charts = ChartJob(scene, workers=1) if want_lightmap and not job.atlas.reuse_uv else None
     t = time.perf_counter()
     progress.update("preparing hierarchy", force=True)
-    prepared = prepare(scene, threads=job.solver.threads)
+    try:
+        prepared = prepare(scene, threads=job.solver.threads)
+    except BaseException:
+        if charts is not None:
+            charts.close()
+        raise
     written: list[Path] = []
     try:
         times["prepare"] = time.perf_counter() - t
@@ -94,7 +101,7 @@ def run_bake(job: BakeJob, progress: Progress | None = None, scene=None) -> Bake
             written += [lightmap_path, lightmap_path.with_suffix(".png")]
             lightmap_info, lm = bake_lightmap_files(job.atlas, job.solver.threads, solution, lightmap_path,
                                                     times, progress, job.overwrite, quality=job.solver.quality,
-                                                    budget=budget)
+                                                    budget=budget, charts=charts)
             if not keep_lightmap:
                 lightmap_info.update(exr=None, png=None, embedded_in=str(out))
         t = time.perf_counter()
@@ -129,6 +136,8 @@ def run_bake(job: BakeJob, progress: Progress | None = None, scene=None) -> Bake
                     f.unlink()
         raise
     finally:
+        if charts is not None:
+            charts.close()
         if not keep_lightmap:
             shutil.rmtree(lightmap_path.parent, ignore_errors=True)
         prepared.close()
@@ -136,12 +145,14 @@ def run_bake(job: BakeJob, progress: Progress | None = None, scene=None) -> Bake
     return BakeResult(report, solution)
 
 
-def build_lightmap_atlas(opts: LightmapOptions, threads: int, scene, mask, density: float):
+def build_lightmap_atlas(opts: LightmapOptions, threads: int, scene, mask, density: float,
+                         charts: ChartJob | None = None):
     """The atlas: the input's second UV set when asked (``reuse_uv``), else xatlas charts."""
     if opts.reuse_uv:
         return atlas_from_uvs(scene, density, opts.atlas_max_size, opts.padding, mask)
     return build_atlas(scene, density, opts.atlas_max_size, opts.padding, threads, mask,
-                       min_texels_across=opts.min_texels_across, keep_budget=opts.texels_per_m is None)
+                       min_texels_across=opts.min_texels_across, keep_budget=opts.texels_per_m is None,
+                       charts=charts)
 
 
 def _atlas_warnings(atlas) -> list[str]:
@@ -159,7 +170,7 @@ def _atlas_warnings(atlas) -> list[str]:
 
 def bake_lightmap_files(opts: LightmapOptions, threads: int, solution, path: Path, times: dict,
                         progress: Progress | None = None, overwrite: bool = False, quality: str = "medium",
-                        budget: Budget | None = None):
+                        budget: Budget | None = None, charts: ChartJob | None = None):
     """Atlas, texels and the EXR + PNG files; adds their seconds to ``times`` ('atlas',
     'texels', 'lightmap_files') and returns (the report's ``lightmap`` section, the Lightmap).
     The automatic density follows the quality knob: about a (1024 sqrt(f))^2 atlas."""
@@ -169,7 +180,7 @@ def bake_lightmap_files(opts: LightmapOptions, threads: int, solution, path: Pat
     density = opts.texels_per_m or auto_density(scene, mask, side=int(round(1024 * math.sqrt(quality_factor(quality)))))
     t = time.perf_counter()
     progress.update("lightmap atlas" + (" (input UVs)" if opts.reuse_uv else " (xatlas)"), force=True)
-    atlas = build_lightmap_atlas(opts, threads, scene, mask, density)
+    atlas = build_lightmap_atlas(opts, threads, scene, mask, density, charts)
     times["atlas"] = time.perf_counter() - t
     if budget is not None:
         budget.check("packing the lightmap atlas")

@@ -161,13 +161,14 @@ class ReferenceEstimator:
         return h
 
     def direct_radiosity(self, tri: np.ndarray, bary: np.ndarray, samples: int = 1024,
-                         seed: int = 0) -> ReferenceResult:
+                         seed: int = 0, back: np.ndarray | None = None) -> ReferenceResult:
         """Direct light only (W/m^2, (k,3)): B = M + rho H_direct at the points, H_direct by
-        ``samples`` next-event estimates per point (front side)."""
+        ``samples`` next-event estimates per point (front side; ``back`` (k,) bool: the back
+        side of double-sided triangles, as in :meth:`radiosity`)."""
         rng = np.random.default_rng(seed)
         tri = np.asarray(tri, dtype=np.int64)
         x = self.point_on_triangles(tri, np.asarray(bary, dtype=np.float64))
-        n = self.tri_n[tri]
+        n = self.tri_n[tri] * (np.where(back, -1.0, 1.0)[:, None] if back is not None else 1.0)
         k = len(tri)
         total = np.zeros((k, 3))
         total_sq = np.zeros((k, 3))
@@ -183,7 +184,8 @@ class ReferenceEstimator:
         mean = total / samples
         var = np.maximum(total_sq / samples - mean ** 2, 0.0)
         rho = self.tri_rho[tri]
-        return ReferenceResult(self.tri_m[tri] + rho * mean, rho * np.sqrt(var / max(samples - 1, 1)), samples)
+        m = self.tri_m[tri] * (1.0 if back is None else np.where(back & ~self.tri_double[tri], 0.0, 1.0)[:, None])
+        return ReferenceResult(m + rho * mean, rho * np.sqrt(var / max(samples - 1, 1)), samples)
 
     def radiosity(self, tri: np.ndarray, bary: np.ndarray, samples: int = 64, seed: int = 0,
                   max_depth: int = 64, back: np.ndarray | None = None) -> ReferenceResult:

@@ -25,6 +25,7 @@ import hashlib
 import math
 import os
 from dataclasses import dataclass, field
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -74,39 +75,58 @@ def _key(pos: np.ndarray, tris: np.ndarray) -> str:
     return h.hexdigest()[:32]
 
 
-def _all_charts(scene, workers: XatlasWorkers) -> tuple[list[np.ndarray], list[np.ndarray], int, int]:
-    """Per object: (scene triangle ids, chart UVs in meters); and cache hit/miss counts."""
-    tri_ids, jobs, keys, charts = [], [], [], []
-    for o in range(len(scene.object_names)):
-        ids = np.nonzero(scene.tri_object == o)[0]
-        if len(ids) == 0:
-            continue
-        pos, tris = _weld(scene.positions, scene.triangles[ids])
-        tri_ids.append(ids)
-        jobs.append((pos, tris))
-        keys.append(_key(pos, tris))
-    root = cache_dir()
-    missing = []
-    for i, k in enumerate(keys):
-        f = root / f"{k}.npy"
-        try:
-            c = np.load(f)
-            charts.append(c if c.shape == (len(tri_ids[i]), 3, 2) else None)
-        except (OSError, ValueError):
-            charts.append(None)
-        if charts[-1] is None:
-            missing.append(i)
-    for i, c in zip(missing, workers.charts([jobs[i] for i in missing])):
-        charts[i] = c
-    for i in missing:
-        try:
-            root.mkdir(parents=True, exist_ok=True)
-            tmp = root / f".{keys[i]}.{os.getpid()}.npy"
-            np.save(tmp, charts[i])
-            os.replace(tmp, root / f"{keys[i]}.npy")
-        except OSError:
-            pass          # a read-only cache only costs time
-    return tri_ids, charts, len(keys) - len(missing), len(missing)
+class ChartJob:
+    """The charts of every object of ``scene`` (cached ones read at once, the others computed
+    by ``workers`` xatlas worker processes in the background from the moment it is made: a bake
+    starts it after loading, so the unwrap overlaps the solve). :meth:`result` waits for them
+    and caches the new ones; :meth:`close` stops the workers."""
+
+    def __init__(self, scene, workers: int = 0):
+        self.tri_ids, jobs, self._keys, self._charts = [], [], [], []
+        for o in range(len(scene.object_names)):
+            ids = np.nonzero(scene.tri_object == o)[0]
+            if len(ids) == 0:
+                continue
+            pos, tris = _weld(scene.positions, scene.triangles[ids])
+            self.tri_ids.append(ids)
+            jobs.append((pos, tris))
+            self._keys.append(_key(pos, tris))
+        root = cache_dir()
+        self._missing = []
+        for i, k in enumerate(self._keys):
+            try:
+                c = np.load(root / f"{k}.npy")
+                self._charts.append(c if c.shape == (len(self.tri_ids[i]), 3, 2) else None)
+            except (OSError, ValueError):
+                self._charts.append(None)
+            if self._charts[-1] is None:
+                self._missing.append(i)
+        self.workers = XatlasWorkers(workers)
+        self._pool = ThreadPoolExecutor(1)
+        todo = [jobs[i] for i in self._missing]
+        self._future = self._pool.submit(self.workers.charts, todo) if todo else None
+        self._pool.shutdown(wait=False)
+
+    def close(self) -> None:
+        self.workers.close()
+
+    def result(self) -> tuple[list[np.ndarray], list[np.ndarray], int, int]:
+        """Per object (scene triangle ids, chart UVs in meters); cache hits and misses."""
+        if self._future is not None:
+            for i, c in zip(self._missing, self._future.result()):
+                self._charts[i] = c
+            self._future = None
+            root = cache_dir()
+            for i in self._missing:
+                try:
+                    root.mkdir(parents=True, exist_ok=True)
+                    tmp = root / f".{self._keys[i]}.{os.getpid()}.npy"
+                    np.save(tmp, self._charts[i])
+                    os.replace(tmp, root / f"{self._keys[i]}.npy")
+                except OSError:
+                    pass          # a read-only cache only costs time
+        n = len(self._keys)
+        return self.tri_ids, self._charts, n - len(self._missing), len(self._missing)
 
 
 def _uv_area(c: np.ndarray) -> float:
@@ -188,17 +208,18 @@ def object_densities(area: np.ndarray, width: np.ndarray, density: float, min_ac
 
 def build_atlas(scene, texels_per_m: float, max_size: int = 4096, padding: int = 2,
                 threads: int = 0, tri_mask: np.ndarray | None = None, min_texels_across: float = 0.0,
-                keep_budget: bool = False) -> Atlas:
+                keep_budget: bool = False, charts: ChartJob | None = None) -> Atlas:
     """Charts for every object (cached), packed into one atlas of at most ``max_size`` texels a
     side at ``texels_per_m`` (lowered when needed). ``tri_mask`` (t,) bool limits which
     triangles get texels (others get UV 0). Objects narrower than ``min_texels_across`` texels
     get a higher density (see :func:`object_densities`; ``keep_budget`` for an automatic
-    density)."""
-    workers = XatlasWorkers(threads)
-    tri_ids, charts, hits, misses = _all_charts(scene, workers)
+    density). ``charts``: a :class:`ChartJob` started earlier (else one is run now)."""
+    job = charts or ChartJob(scene, threads)
+    tri_ids, charts_m, hits, misses = job.result()
+    workers = job.workers
     uv = np.zeros((scene.n_triangles, 3, 2))
     parts, objects = [], []
-    for ids, c in zip(tri_ids, charts):
+    for ids, c in zip(tri_ids, charts_m):
         keep = np.ones(len(ids), bool) if tri_mask is None else tri_mask[ids]
         if np.any(keep):
             parts.append((ids[keep], c[keep]))

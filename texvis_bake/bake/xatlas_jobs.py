@@ -16,6 +16,7 @@ import os
 import pickle
 import subprocess
 import sys
+import threading
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -102,39 +103,59 @@ def worker_command() -> list[str]:
     return [sys.executable, "-m", "texvis_bake.bake.xatlas_jobs"]
 
 
-def _call_in_worker(name: str, args: tuple, triangles: int):
-    """Run one call in a fresh interpreter (not multiprocessing: spawning re-imports the
-    caller's main module, which a library must not do to its user's script). None when it
-    did not answer in time or died."""
-    root = str(Path(__file__).resolve().parents[2])
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join([root, os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep))
-    try:
-        done = subprocess.run(worker_command(), env=env,
-                              input=pickle.dumps((name, args), protocol=pickle.HIGHEST_PROTOCOL),
-                              capture_output=True, timeout=_time_limit(triangles))
-    except subprocess.TimeoutExpired:
-        return None
-    if done.returncode != 0:
-        return None
-    return pickle.loads(done.stdout)
-
-
 class XatlasWorkers:
     """Runs xatlas calls in worker processes, ``workers`` at once (0: one per CPU, at most 2).
-    ``retries`` counts calls that had to be run again."""
+    ``retries`` counts calls that had to be run again; :meth:`close` kills running workers
+    (a bake that fails elsewhere does not wait for them)."""
 
     def __init__(self, workers: int = 0):
         self.workers = max(1, min(workers or (os.cpu_count() or 1), 2))
         self.retries = 0
+        self._procs: set = set()
+        self._lock = threading.Lock()
+        self._closed = False
+
+    def close(self) -> None:
+        with self._lock:
+            self._closed = True
+            for proc in self._procs:
+                proc.kill()
+
+    def _call(self, name: str, args: tuple, triangles: int):
+        """One call in a fresh interpreter (not multiprocessing: spawning re-imports the
+        caller's main module, which a library must not do to its user's script). None when it
+        did not answer in time or died."""
+        root = str(Path(__file__).resolve().parents[2])
+        env = dict(os.environ, PYTHONPATH=os.pathsep.join([root, os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep))
+        with self._lock:
+            if self._closed:
+                raise BakeError("the xatlas workers were stopped")
+            proc = subprocess.Popen(worker_command(), env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                    stderr=subprocess.DEVNULL)
+            self._procs.add(proc)
+        try:
+            out, _ = proc.communicate(pickle.dumps((name, args), protocol=pickle.HIGHEST_PROTOCOL),
+                                      timeout=_time_limit(triangles))
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.communicate()
+            return None
+        finally:
+            with self._lock:
+                self._procs.discard(proc)
+        if proc.returncode != 0 or self._closed:
+            return None
+        return pickle.loads(out)
 
     def _run(self, calls: list[tuple[str, tuple, int]], what: str) -> list:
         """Results of each ``(name, args, triangles)`` call; one that times out or dies is run
         once more."""
         def attempt(call):
-            out = _call_in_worker(*call)
-            if out is None:
-                self.retries += 1
-                out = _call_in_worker(*call)
+            out = self._call(*call)
+            if out is None and not self._closed:
+                with self._lock:
+                    self.retries += 1
+                out = self._call(*call)
             if out is None:
                 raise BakeError(f"xatlas did not finish {what} ({call[2]:,} triangles) within "
                                 f"{_time_limit(call[2]):.0f} s, twice (hung or crashed)")
