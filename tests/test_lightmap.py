@@ -249,3 +249,24 @@ def test_cli_warns_of_under_sampled_objects(tmp_path, samples_dir, capsys):
     err = capsys.readouterr().err
     assert "warning: lightmap:" in err and "under 4 texels across" in err
     assert info["warnings"] and info["warnings"][0] in err
+
+
+def test_a_failed_bake_stops_its_background_unwrap(monkeypatch, tmp_path):
+    """The bake starts the xatlas unwrap in a worker before the solve; when the bake stops,
+    closing the job kills the worker at once (no wait for its time limit)."""
+    import sys
+    import time
+
+    from texvis_bake.bake import xatlas_jobs
+    from texvis_bake.bake.atlas import ChartJob
+    from texvis_bake.errors import BakeError
+
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    monkeypatch.setattr(xatlas_jobs, "worker_command", lambda: [sys.executable, "-c", "import time; time.sleep(60)"])
+    job = ChartJob(_floor_and_rod(), workers=1)
+    time.sleep(0.5)
+    t = time.perf_counter()
+    job.close()
+    with pytest.raises(BakeError):
+        job.result()
+    assert time.perf_counter() - t < 5.0
