@@ -34,6 +34,7 @@ from ..prepare.raytrace import hemisphere_rays
 
 OPENNESS_RAYS = 16      # per leaf element (4 x 4 stratified) ...
 EMITTER_RAYS = 256      # ... and per emitting leaf (16 x 16): emitters carry most of the power
+OPENNESS_CHUNK_RAYS = 1 << 20
 SIGNIFICANCE = 2.0      # standard errors of the openness estimate a patch must be off by
 CLUSTER_SHARE = 0.02    # share of its light a cluster's own links carry to merge its patches
 
@@ -213,26 +214,36 @@ def leaf_openness(prepared, leaves: np.ndarray, n_rays: int = OPENNESS_RAYS, see
     if k == 0:
         return (np.zeros(0), np.zeros(0)) if with_hits else np.zeros(0)
     side = max(int(round(np.sqrt(n_rays))), 1)
-    jitter = np.random.default_rng(seed).random((k, side * side, 4))
+    m = side * side
+    rng = np.random.default_rng(seed)
     n = nd.n
-    origins, dirs = hemisphere_rays(nd.verts[:n], nd.nverts[:n], nd.normal[:n],
-                                    np.ascontiguousarray(leaves, dtype=np.int64), side, jitter,
-                                    prepared.rays.epsilon_m)
-    prim, _, _, _ = prepared.rays.intersect(origins, dirs)
-    hit = np.nonzero(prim >= 0)[0]
-    reached = np.zeros(len(prim), dtype=bool)
-    any_side = np.zeros(len(prim), dtype=bool)
-    if len(hit):
-        pt = h.patches
-        tri = prim[hit]
-        front = (prepared.scene.triangle_normals()[tri] * dirs[hit]).sum(axis=1) < 0
-        patch = np.where(front, pt.tri_front[tri], pt.tri_back[tri])
-        reflects = np.concatenate([pt.reflectance.max(axis=1) > 0, [False]])
-        reached[hit] = reflects[patch]          # patch -1 (no such side) reads the False
-        any_side[hit] = patch >= 0
-    frac = reached.reshape(k, side * side).mean(axis=1)
+    pt = h.patches
+    reflects = np.concatenate([pt.reflectance.max(axis=1) > 0, [False]])
+    tri_n = prepared.scene.triangle_normals()
+    frac = np.zeros(k)
+    hits = np.zeros(k)
+    # In chunks of about OPENNESS_CHUNK_RAYS rays (all at once, the bathroom's 8.7 M rays were
+    # its peak memory); the jitter stream is the same as one draw for all leaves.
+    step = max(1, OPENNESS_CHUNK_RAYS // m)
+    for lo in range(0, k, step):
+        part = np.ascontiguousarray(leaves[lo:lo + step], dtype=np.int64)
+        jitter = rng.random((len(part), m, 4))
+        origins, dirs = hemisphere_rays(nd.verts[:n], nd.nverts[:n], nd.normal[:n], part, side, jitter,
+                                        prepared.rays.epsilon_m)
+        prim, _, _, _ = prepared.rays.intersect(origins, dirs)
+        hit = np.nonzero(prim >= 0)[0]
+        reached = np.zeros(len(prim), dtype=bool)
+        any_side = np.zeros(len(prim), dtype=bool)
+        if len(hit):
+            tri = prim[hit]
+            front = (tri_n[tri] * dirs[hit]).sum(axis=1) < 0
+            patch = np.where(front, pt.tri_front[tri], pt.tri_back[tri])
+            reached[hit] = reflects[patch]          # patch -1 (no such side) reads the False
+            any_side[hit] = patch >= 0
+        frac[lo:lo + step] = reached.reshape(len(part), m).mean(axis=1)
+        hits[lo:lo + step] = any_side.reshape(len(part), m).mean(axis=1)
     if with_hits:
-        return frac, any_side.reshape(k, side * side).mean(axis=1)
+        return frac, hits
     return frac
 
 
