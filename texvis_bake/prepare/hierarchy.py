@@ -95,6 +95,16 @@ class Hierarchy:
     planar: np.ndarray | None = None      # (n_cluster_ids,) bool: all its patches in one plane
     _node_object: np.ndarray | None = field(default=None, repr=False)
 
+    def cluster_rows(self) -> tuple[np.ndarray, int]:
+        """((n,) int64 row of each cluster node in the per-cluster tables (direction bins), -1
+        for elements; the number of clusters). Clusters are made with the hierarchy, before
+        any subdivision, so their rows do not change as elements are added."""
+        kind = self.nodes.kind[: self.nodes.n]
+        is_cl = kind == CLUSTER
+        row = np.full(len(kind), -1, dtype=np.int64)
+        row[is_cl] = np.arange(int(is_cl.sum()))
+        return row, int(is_cl.sum())
+
     def node_object(self) -> np.ndarray:
         """(n,) the object a node lies within (element: its patch's; cluster: only when it is an
         object cluster), else -1. Cached until nodes are added."""

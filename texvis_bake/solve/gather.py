@@ -71,10 +71,11 @@ PUSH = _build_push_matrices()
 
 @njit(cache=True)
 def gather(recv, emit, transfer, shape, emit_w, b_node, split_elem, first_child, e_directional,
-           kind, bins, bin_w, n_dirs, n_nodes, n_cluster_ids):
+           kind, bins, bin_w, n_dirs, n_nodes, cluster_row, n_clusters):
     """Irradiance at every element's 4 samples from element emitters and directional light
     (n,4,3), from cluster emitters (n,4,3), and at every cluster's direction bins
-    (n_cluster_ids,26,3); ``emit < 0`` is directional ``-emit-1``. Light through clusters (the
+    (n_clusters,26,3), a cluster ``i`` in row ``cluster_row[i]`` (only clusters have rows: they
+    are a quarter of a dense scene's nodes); ``emit < 0`` is directional ``-emit-1``. Light through clusters (the
     last two) is the approximate part the receiver balance may scale.
 
     An emitter that is a split element (``split_elem``) is read as ``sum_c emit_w[l,c] B[child c]``:
@@ -83,7 +84,7 @@ def gather(recv, emit, transfer, shape, emit_w, b_node, split_elem, first_child,
     """
     irr = np.zeros((n_nodes, 4, 3))
     irr_a = np.zeros((n_nodes, 4, 3))
-    irr_dir = np.zeros((n_cluster_ids, n_dirs, 3))
+    irr_dir = np.zeros((n_clusters, n_dirs, 3))
     src = np.zeros(3)
     for li in range(recv.shape[0]):
         t = transfer[li]
@@ -107,12 +108,13 @@ def gather(recv, emit, transfer, shape, emit_w, b_node, split_elem, first_child,
                 src[c] = e_directional[-e - 1, c]
         if kind[r] == 1:
             # A cluster keeps irradiance per direction bin (see prepare.directions.link_bins).
+            row = cluster_row[r]
             for k in range(4):
                 d = bins[li, k]
                 if d >= 0:
                     a = t * bin_w[li, k]
                     for c in range(3):
-                        irr_dir[r, d, c] += a * src[c]
+                        irr_dir[row, d, c] += a * src[c]
             continue
         dst = irr_a if e >= 0 and kind[e] == 1 else irr
         for k in range(4):
@@ -125,7 +127,7 @@ def gather(recv, emit, transfer, shape, emit_w, b_node, split_elem, first_child,
 @njit(cache=True)
 def push_pull(order, parent, kind, nverts, normal, child_index, is_leaf, area, sample_w, rho,
               exitance, irr, irr_a, irr_dir, tex_irr, dirs, push, b_out, b_samples, b_max, b_min, irr_total,
-              irr_total_a, dir_total, gain, gain_a):
+              irr_total_a, dir_total, gain, gain_a, cluster_row):
     """One push/pull sweep. ``order``: node ids sorted by depth (parents first);
     ``child_index``: which child of its parent each node is (0..3 for elements).
 
@@ -148,25 +150,28 @@ def push_pull(order, parent, kind, nverts, normal, child_index, is_leaf, area, s
                 irr_total_a[i, k, c] = irr_a[i, k, c]
         if p < 0:
             if kind[i] == 1:
+                ri = cluster_row[i]
                 for d in range(dirs.shape[0]):
                     for c in range(3):
-                        dir_total[i, d, c] = irr_dir[i, d, c]
+                        dir_total[ri, d, c] = irr_dir[ri, d, c]
             continue
         if kind[p] == 1:
             if kind[i] == 1:
                 # Cluster to cluster: the bins pass on (each child's own facing fractions then
                 # decide its share: energy is conserved).
+                ri, rp = cluster_row[i], cluster_row[p]
                 for d in range(dirs.shape[0]):
                     for c in range(3):
-                        dir_total[i, d, c] = irr_dir[i, d, c] + dir_total[p, d, c]
+                        dir_total[ri, d, c] = irr_dir[ri, d, c] + dir_total[rp, d, c]
             else:
                 # Cluster to a patch: the bins seen by the patch's normal, on all four samples.
+                rp = cluster_row[p]
                 for c in range(3):
                     v = 0.0
                     for d in range(dirs.shape[0]):
                         cd = normal[i, 0] * dirs[d, 0] + normal[i, 1] * dirs[d, 1] + normal[i, 2] * dirs[d, 2]
                         if cd > 0.0:
-                            v += dir_total[p, d, c] * cd
+                            v += dir_total[rp, d, c] * cd
                     for k in range(4):
                         irr_total_a[i, k, c] += v
         else:

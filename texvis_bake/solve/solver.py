@@ -129,9 +129,10 @@ def _leaf_form_factors(h, links: Links, dirl: Directional, textures: ConvTexture
     n = nd.n
     order, par, child_index, is_leaf, split_elem = _tables(h)
     ones = np.ones((n, 3))
+    cl_row, n_cl = h.cluster_rows()
     irr, irr_a, irr_dir = gather(links.recv, links.emit, links.transfer(), links.shape, links.ew, ones, split_elem,
                                  nd.first_child[:n], np.zeros((1, 3)), nd.kind[:n], links.bins, links.bin_w,
-                                 len(DIRS), n, len(h.projected))
+                                 len(DIRS), n, cl_row, n_cl)
     out = []
     zero = np.zeros_like(irr)
     for part, part_a, part_dir, g, ga in ((irr, zero, np.zeros_like(irr_dir), 1.0, 0.0), (zero, irr_a, irr_dir, 0.0, 1.0)):
@@ -139,7 +140,7 @@ def _leaf_form_factors(h, links: Links, dirl: Directional, textures: ConvTexture
         push_pull(order, par, nd.kind[:n], nd.nverts[:n], nd.normal[:n], child_index, is_leaf, nd.area[:n],
                   nd.sample_w[:n], ones, np.zeros((n, 3)), part, part_a, part_dir, np.zeros((n, 3)), DIRS, PUSH, f,
                   np.zeros((n, 4, 3)), np.zeros(n), np.zeros(n), np.zeros((n, 4, 3)), np.zeros((n, 4, 3)),
-                  np.zeros((len(h.projected), len(DIRS), 3)), np.full(n, g), np.full(n, ga))
+                  np.zeros((n_cl, len(DIRS), 3)), np.full(n, g), np.full(n, ga), cl_row)
         out.append(f[:, 0])
     f_tex = np.zeros(n)
     if textures is not None and len(textures):
@@ -209,7 +210,7 @@ def _iterate(state: _State, links: Links, dirl: Directional, tol_abs: float, max
     transfer = links.transfer()
     irr_total = np.zeros((n, 4, 3))
     irr_total_a = np.zeros((n, 4, 3))
-    n_cl = len(state.h.projected)
+    cl_row, n_cl = state.h.cluster_rows()
     dir_total = np.zeros((n_cl, len(DIRS), 3))
     e_dir = dirl.irradiance if len(dirl) else np.zeros((1, 3))
     gain = links.leaf_gain if links.leaf_gain is not None and len(links.leaf_gain) == n else np.ones(n)
@@ -223,13 +224,13 @@ def _iterate(state: _State, links: Links, dirl: Directional, tol_abs: float, max
             state.b[:] = b_in
         irr, irr_a, irr_dir = gather(links.recv, links.emit, transfer, links.shape, links.ew, state.b,
                                      split_elem, nd.first_child[:n], e_dir, nd.kind[:n], links.bins,
-                                     links.bin_w, len(DIRS), n, n_cl)
+                                     links.bin_w, len(DIRS), n, cl_row, n_cl)
         tex = textures.leaf_irradiance(state.b, dirl, n) if textures else np.zeros((n, 3))
         sweeps += 1
         return float(push_pull(order, par, nd.kind[:n], nd.nverts[:n], nd.normal[:n], child_index, is_leaf,
                                nd.area[:n], nd.sample_w[:n], nd.rho[:n], nd.exitance[:n], irr, irr_a, irr_dir,
                                tex, DIRS, PUSH, state.b, state.b_samples, state.b_max, state.b_min,
-                               irr_total, irr_total_a, dir_total, gain, gain_a))
+                               irr_total, irr_total_a, dir_total, gain, gain_a, cl_row))
 
     change = np.inf
     while sweeps < min(max_iter, JACOBI_SWEEPS):
