@@ -188,7 +188,7 @@ def test_thin_objects_get_their_minimum_of_texels_within_the_budget():
     plain = build_atlas(scene, d, 1024, 2, tri_mask=mask)
     raised = build_atlas(scene, d, 1024, 2, tri_mask=mask, min_texels_across=4.0, keep_budget=True)
     rod = scene.object_names.index("rod")
-    _, width = object_shapes(scene.positions, scene.triangles, [np.nonzero(scene.tri_object == rod)[0]])
+    _, width = object_shapes(scene, [np.nonzero(scene.tri_object == rod)[0]])
     assert width[0] == pytest.approx(0.02 * np.sqrt(1.5), rel=0.05)
     assert width[0] * _texels_per_m(scene, plain, "rod") < 1.5
     assert width[0] * _texels_per_m(scene, raised, "rod") >= 4.0

@@ -83,14 +83,10 @@ def run_bake(job: BakeJob, progress: Progress | None = None, scene=None) -> Bake
     charts = ChartJob(scene, workers=1) if want_lightmap and not job.atlas.reuse_uv else None
     t = time.perf_counter()
     progress.update("preparing hierarchy", force=True)
-    try:
-        prepared = prepare(scene, threads=job.solver.threads)
-    except BaseException:
-        if charts is not None:
-            charts.close()
-        raise
+    prepared = None
     written: list[Path] = []
     try:
+        prepared = prepare(scene, threads=job.solver.threads)
         times["prepare"] = time.perf_counter() - t
         t = time.perf_counter()
         budget.check("preparing the hierarchy", 0, prepared.hierarchy.nodes.n)
@@ -140,7 +136,8 @@ def run_bake(job: BakeJob, progress: Progress | None = None, scene=None) -> Bake
             charts.close()
         if not keep_lightmap:
             shutil.rmtree(lightmap_path.parent, ignore_errors=True)
-        prepared.close()
+        if prepared is not None:
+            prepared.close()
         progress.done()
     return BakeResult(report, solution)
 

@@ -134,15 +134,16 @@ def _uv_area(c: np.ndarray) -> float:
     return float(0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]).sum())
 
 
-def object_shapes(positions: np.ndarray, triangles: np.ndarray, tri_ids: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+def object_shapes(scene, tri_ids: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     """Per object (a list of its triangle ids): surface area (m^2) and width (m), the middle
     extent of the box with the same area-weighted second moments as its surface (a rod's or
     pipe's diameter x 1.2, a panel's shorter side; a thin sheet's thickness does not count).
     Chart shapes would not do: xatlas cuts a bevelled sofa into hundreds of 1 cm strips."""
     n = len(tri_ids)
     obj = np.concatenate([np.full(len(ids), k) for k, ids in enumerate(tri_ids)])
-    v = positions[triangles[np.concatenate(tri_ids)]]               # (t,3,3)
-    area = 0.5 * np.linalg.norm(np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0]), axis=1)
+    every = np.concatenate(tri_ids)
+    v = scene.positions[scene.triangles[every]]                     # (t,3,3)
+    area = scene.triangle_areas()[every]
     a_o = np.bincount(obj, area, n)
     safe = np.maximum(a_o, 1e-300)
     centre = np.stack([np.bincount(obj, area * v[:, :, k].mean(axis=1), n) for k in range(3)], axis=1) / safe[:, None]
@@ -226,7 +227,7 @@ def build_atlas(scene, texels_per_m: float, max_size: int = 4096, padding: int =
             objects.append(int(scene.tri_object[ids[0]]))
     if not parts:
         return Atlas(uv, 1, 1, texels_per_m, padding, hits, misses)
-    area, width = object_shapes(scene.positions, scene.triangles, [ids for ids, _ in parts])
+    area, width = object_shapes(scene, [ids for ids, _ in parts])
     side, base, reached = object_densities(area, width, texels_per_m, min_texels_across, keep_budget)
     # Charts in meters scaled by the object's density over the base density.
     scaled = [(c * (side[k] / base)).astype(np.float32) for k, (_, c) in enumerate(parts)]

@@ -41,14 +41,15 @@ CLUSTER_SHARE = 0.02    # share of its light a cluster's own links carry to merg
 
 def receiver_response(h: Hierarchy, reflecting_only: bool = False,
                       gain: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """(r (n,4), R (n_cluster_ids,26)): power (W) the leaves below a node take in per W/m^2 of
-    irradiance at each of its samples (element) or in each direction bin (cluster).
+    """(r (n,4), R (n_clusters,26)): power (W) the leaves below a node take in per W/m^2 of
+    irradiance at each of its samples (element) or in each direction bin (cluster, in its row of
+    :meth:`Hierarchy.cluster_rows`).
     ``reflecting_only``: black leaves (rho = 0: a lamp inside a cluster receiver) take nothing;
     ``gain`` (n,): a receiver-balance gain of each leaf (gather.receiver_balance)."""
     nd = h.nodes
     n = nd.n
     r = np.zeros((n, 4))
-    n_cl = len(h.projected)
+    cl_row, n_cl = h.cluster_rows()
     big_r = np.zeros((n_cl, len(DIRS)))
     leaf = nd.n_children[:n] == 0
     if reflecting_only:
@@ -73,14 +74,14 @@ def receiver_response(h: Hierarchy, reflecting_only: bool = False,
             nc = nd.n_children[pc].astype(np.int64)
             owner = np.repeat(pc, nc)
             kid = np.repeat(nd.first_child[pc], nc) + (np.arange(nc.sum()) - np.repeat(np.cumsum(nc) - nc, nc))
-            contrib = np.where((kind[kid] == CLUSTER)[:, None], big_r[np.minimum(kid, n_cl - 1)],
+            contrib = np.where((kind[kid] == CLUSTER)[:, None], big_r[np.maximum(cl_row[kid], 0)],
                                r[kid].sum(axis=1)[:, None] * np.maximum(nd.normal[kid] @ DIRS.T, 0.0))
-            np.add.at(big_r, owner, contrib)
+            np.add.at(big_r, cl_row[owner], contrib)
     return r, big_r
 
 
 @njit(cache=True)
-def _link_power(t, recv, kind, shape, bins, bin_w, r, big_r):
+def _link_power(t, recv, kind, shape, bins, bin_w, r, big_r, cluster_row):
     out = np.zeros(t.shape[0])
     for li in range(t.shape[0]):
         if t[li] == 0.0:
@@ -90,7 +91,7 @@ def _link_power(t, recv, kind, shape, bins, bin_w, r, big_r):
         if kind[rv] == 1:
             for k in range(4):
                 if bins[li, k] >= 0:
-                    acc += bin_w[li, k] * big_r[rv, bins[li, k]]
+                    acc += bin_w[li, k] * big_r[cluster_row[rv], bins[li, k]]
         else:
             for k in range(4):
                 acc += shape[li, k] * r[rv, k]
@@ -104,7 +105,7 @@ def link_power(h: Hierarchy, links, response=None) -> np.ndarray:
     n = h.nodes.n
     return _link_power(links.transfer(), np.ascontiguousarray(links.recv, dtype=np.int64),
                        h.nodes.kind[:n], links.shape, links.bins, links.bin_w, r,
-                       big_r if len(big_r) else np.zeros((1, len(DIRS))))
+                       big_r if len(big_r) else np.zeros((1, len(DIRS))), h.cluster_rows()[0])
 
 
 def _reads(h: Hierarchy, emit: np.ndarray, ew: np.ndarray | None):
