@@ -115,6 +115,19 @@ class SolverConfig:
         "patch sends out the fraction of its light that ray-traced hemisphere samples (16 per "
         "leaf element, 256 per emitting one) say reaches a surface, where the two differ by "
         "more than the samples' noise (closed scenes then balance energy within 1%).")
+    indirect: str = param(
+        "links", "", "How light travels after its first reflection: 'links' through the "
+        "hierarchy's links like the direct light (the seed's method; cluster links carry it "
+        "between distant groups), 'rays' by a fixed set of rays cast from every leaf element "
+        "(solve.transport: needs no energy normalisation, refines links only for the direct "
+        "light).", choices=("links", "rays"))
+    indirect_rays: int | None = param(
+        None, "", "With indirect = 'rays': rays per leaf element (rounded up to a square). "
+        "Default: about 4.2 million x f in all, between 64 f (at least 16) and 1024 per leaf.",
+        minimum=1, maximum=65536)
+    max_bounces: int = param(
+        64, "", "With indirect = 'rays': most bounces after the first reflection (the reference "
+        "path tracers' depth), reached only where light is trapped (reflectance 1).", minimum=1)
     tolerance: float = param(
         1e-4, "", "Iterations stop when the largest change of any element's radiosity, relative "
         "to display white, is below this.", minimum=0.0)

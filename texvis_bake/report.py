@@ -58,7 +58,11 @@ def build_report(*, job, scene, prepared, solution, times: dict, output: str) ->
             "passes": solution.stats.passes,
             "iterations_per_pass": solution.stats.iterations,
             "iterations": int(sum(solution.stats.iterations)),
-            "solver": "Jacobi sweeps, then restarted GMRES (restart %d) on the same linear system" % GMRES_RESTART,
+            "solver": ("Jacobi sweeps, then restarted GMRES (restart %d) on the same linear system" % GMRES_RESTART
+                       if solution.stats.indirect.get("method") != "rays" else
+                       "direct light: one gather of the links from the exitance; indirect light: ray "
+                       "transport between leaf elements, bounces summed (solve.transport)"),
+            "indirect": solution.stats.indirect,
             "residual_relative_to_display_white": solution.stats.residual_rel,
             "tolerance": solution.params.tolerance,
             "rays": solution.stats.rays,

@@ -71,7 +71,7 @@ def decimate(scene, target_triangles: int):
                    tri_source_face=np.arange(len(tri), dtype=np.int64), corner_uv0=None, corner_uv1=None)
 
 
-def _child(scene_path: str, out: str, quality: str, target: int) -> int:
+def _child(scene_path: str, out: str, quality: str, target: int, indirect: str = "links") -> int:
     """One bake in this (fresh) process; the report goes beside ``out``."""
     from ..config import BakeJob, SolverConfig
     from ..io import read_scene
@@ -83,7 +83,7 @@ def _child(scene_path: str, out: str, quality: str, target: int) -> int:
     if target > 0:
         scene = decimate(scene, target)
     job = BakeJob(scene=scene_path, output=out, report=str(Path(out).with_suffix(".json")), overwrite=True,
-                  solver=SolverConfig(quality=quality))
+                  solver=SolverConfig(quality=quality, indirect=indirect))
     r = run_bake(job, scene=scene).report
     r["times_s"]["load"] = load_s           # the file's load, not the hand-over of the decimated copy
     r["bench_triangles"] = int(scene.n_triangles)
@@ -91,7 +91,8 @@ def _child(scene_path: str, out: str, quality: str, target: int) -> int:
     return 0
 
 
-def bake_in_fresh_process(scene: Path, out_dir: Path, quality: str, target: int = 0, cold: bool = True) -> dict:
+def bake_in_fresh_process(scene: Path, out_dir: Path, quality: str, target: int = 0, cold: bool = True,
+                          indirect: str = "links") -> dict:
     """Bake ``scene`` (decimated to ``target`` triangles when > 0) in a new Python process;
     returns its report plus ``wall_s`` and ``peak_rss_gib`` measured from outside. ``cold``: with
     an empty cache folder (no cached lightmap charts or cost calibration), as on a new machine."""
@@ -103,7 +104,8 @@ def bake_in_fresh_process(scene: Path, out_dir: Path, quality: str, target: int 
     if tmp is not None:
         env["XDG_CACHE_HOME"] = tmp.name
     out = out_dir / ("baked.usdc" if target == 0 else f"baked_{target}.usdc")
-    cmd = [sys.executable, "-m", "texvis_bake.bench.scenes", "--child", str(scene), str(out), quality, str(target)]
+    cmd = [sys.executable, "-m", "texvis_bake.bench.scenes", "--child", str(scene), str(out), quality, str(target),
+           indirect]
     t0 = time.perf_counter()
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env)
     log = proc.stdout.read().decode(errors="replace") if proc.stdout else ""
@@ -155,12 +157,17 @@ def growth_exponent(sizes, seconds) -> float:
 
 
 def run(scenes: list[Path], out_dir: Path, quality: str = "medium", scaling: bool = False,
-        mitsuba_spp: int = 1024, mitsuba: bool = True) -> dict:
+        mitsuba_spp: int = 1024, mitsuba: bool = True, indirect: tuple[str, ...] = ("links",)) -> dict:
+    """Bake each scene with each indirect method in ``indirect`` (one fresh process each, side
+    by side in this run), check each against Mitsuba, optionally the scaling series."""
     rows, checks, scaling_rows = [], {}, {}
-    for scene in scenes:
+    jobs = [(scene, method) for scene in scenes for method in indirect]
+    for scene, method in jobs:
         name = scene.parent.name if scene.name.startswith("scene.") else scene.stem
         sdir = out_dir / name
-        r = bake_in_fresh_process(scene, sdir, quality)
+        if len(indirect) > 1:
+            name, sdir = f"{name} [{method}]", out_dir / f"{name}_{method}"
+        r = bake_in_fresh_process(scene, sdir, quality, indirect=method)
         rows.append(_row(name, r))
         print(_format_row(rows[-1]), flush=True)
         if mitsuba:
@@ -171,7 +178,7 @@ def run(scenes: list[Path], out_dir: Path, quality: str = "medium", scaling: boo
             for size in SCALING_SIZES:
                 if size >= rows[-1]["triangles"]:
                     continue
-                rr = _row(name, bake_in_fresh_process(scene, sdir, quality, size))
+                rr = _row(name, bake_in_fresh_process(scene, sdir, quality, size, indirect=method))
                 pts.append(rr)
                 print("  " + _format_row(rr), flush=True)
             pts.append(rows[-1])
@@ -217,7 +224,8 @@ def print_table(result: dict) -> None:
         print(f"\n{name} scaling (total bake time): {sizes}; growth exponent {s['exponent_total']:.2f}")
 
 
-def main(scenes: list[str], out: str | None, quality: str, scaling: bool, spp: int, mitsuba: bool) -> int:
+def main(scenes: list[str], out: str | None, quality: str, scaling: bool, spp: int, mitsuba: bool,
+         indirect: str = "links") -> int:
     from ..errors import ConfigError
 
     paths = [Path(s) for s in scenes] if scenes else [p for p in DEFAULT_SCENES if p.is_file()]
@@ -229,12 +237,16 @@ def main(scenes: list[str], out: str | None, quality: str, scaling: bool, spp: i
             raise ConfigError(f"bench scenes: {p}: file not found")
     out_dir = Path(out) if out else ROOT / "out" / "bench_scenes"
     out_dir.mkdir(parents=True, exist_ok=True)
-    print_table(run(paths, out_dir, quality, scaling, spp, mitsuba))
+    methods = tuple(m.strip() for m in indirect.split(",") if m.strip())
+    for m in methods:
+        if m not in ("links", "rays"):
+            raise ConfigError(f"bench scenes: --indirect {m!r}: must be links, rays or links,rays")
+    print_table(run(paths, out_dir, quality, scaling, spp, mitsuba, methods or ("links",)))
     print(f"\nfiles in {out_dir}")
     return 0
 
 
 if __name__ == "__main__":
-    if len(sys.argv) == 6 and sys.argv[1] == "--child":
-        raise SystemExit(_child(sys.argv[2], sys.argv[3], sys.argv[4], int(sys.argv[5])))
+    if len(sys.argv) == 7 and sys.argv[1] == "--child":
+        raise SystemExit(_child(sys.argv[2], sys.argv[3], sys.argv[4], int(sys.argv[5]), sys.argv[6]))
     raise SystemExit("usage: texvis-bake bench scenes [SCENE ...]")

@@ -23,6 +23,48 @@ _BACK_QUAD = np.array([0, 3, 2, 1])
 _BACK_TRI = np.array([0, 2, 1, 3])
 
 
+def locate_points(scene, h, face_ids: np.ndarray, barycentrics: np.ndarray,
+                  back: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Leaf node (k,) int64 of hierarchy ``h`` containing each point on ``scene`` triangles
+    ``face_ids`` (k,) at ``barycentrics`` (k,3), and the point's parameters in that leaf (k,3).
+    ``back`` (k,) picks the back side of double-sided triangles."""
+    pt = h.patches
+    nd = h.nodes
+    tri = np.asarray(face_ids, dtype=np.int64)
+    bary = np.asarray(barycentrics, dtype=np.float64).reshape(-1, 3)
+    patch = pt.tri_front[tri].copy()
+    corner = pt.tri_corner[tri].astype(np.int64)
+    # A triangle whose front side was dropped as enclosed has only its back.
+    b = patch < 0
+    if back is not None:
+        b |= np.asarray(back, dtype=bool)
+    b &= pt.tri_back[tri] >= 0
+    if np.any(b):
+        patch[b] = pt.tri_back[tri[b]]
+        quad_b = b & (pt.nverts[patch] == 4)
+        tri_b = b & (pt.nverts[patch] == 3)
+        corner[quad_b] = _BACK_QUAD[corner[quad_b]]
+        corner[tri_b] = _BACK_TRI[corner[tri_b]]
+    nv = pt.nverts[patch]
+    param = np.zeros((len(tri), 3))
+    t3 = nv == 3
+    if np.any(t3):
+        pb = np.zeros((int(t3.sum()), 4))
+        np.put_along_axis(pb, corner[t3], bary[t3], axis=1)
+        param[t3] = pb[:, :3]
+    q = ~t3
+    if np.any(q):
+        world = np.einsum("ij,ijk->ik", bary[q], scene.positions[scene.triangles[tri[q]]])
+        param[q, :2] = quad_inverse_bilinear(pt.verts[patch[q]], world)
+    node = h.patch_node[patch].astype(np.int64)
+    param = np.ascontiguousarray(param, dtype=np.float64)
+    n = nd.n
+    descend_to_leaves(node, param, np.ascontiguousarray(nd.n_children[:n]),
+                      np.ascontiguousarray(nd.first_child[:n]).astype(np.int64),
+                      np.ascontiguousarray(nd.nverts[:n]))
+    return node, param
+
+
 @dataclass
 class Solution:
     prepared: object
@@ -34,6 +76,9 @@ class Solution:
     refine_stats: object
     textures: object = None         # ConvTextures: radiosity textures of convolution links
     decide_stats: object = None     # DecideStats: convolution candidates and refusals
+    # (n_nodes,3) W/m^2 the convolution textures carry from their sources; None: ``b``. With ray
+    # transport of indirect light (solve.transport) the textures carry the exitance only.
+    texture_source_b: np.ndarray | None = None
     _corner: np.ndarray | None = field(default=None, repr=False)
 
     @property
@@ -47,42 +92,7 @@ class Solution:
     # ------------------------------------------------------------------ read-out
     def locate(self, face_ids: np.ndarray, barycentrics: np.ndarray, back: np.ndarray | None = None):
         """Leaf node (k,) containing each point and the point's parameters in that leaf (k,3)."""
-        h = self.hierarchy
-        pt = h.patches
-        nd = h.nodes
-        tri = np.asarray(face_ids, dtype=np.int64)
-        bary = np.asarray(barycentrics, dtype=np.float64).reshape(-1, 3)
-        patch = pt.tri_front[tri].copy()
-        corner = pt.tri_corner[tri].astype(np.int64)
-        # A triangle whose front side was dropped as enclosed has only its back.
-        b = patch < 0
-        if back is not None:
-            b |= np.asarray(back, dtype=bool)
-        b &= pt.tri_back[tri] >= 0
-        if np.any(b):
-            patch[b] = pt.tri_back[tri[b]]
-            quad_b = b & (pt.nverts[patch] == 4)
-            tri_b = b & (pt.nverts[patch] == 3)
-            corner[quad_b] = _BACK_QUAD[corner[quad_b]]
-            corner[tri_b] = _BACK_TRI[corner[tri_b]]
-        nv = pt.nverts[patch]
-        param = np.zeros((len(tri), 3))
-        t3 = nv == 3
-        if np.any(t3):
-            pb = np.zeros((int(t3.sum()), 4))
-            np.put_along_axis(pb, corner[t3], bary[t3], axis=1)
-            param[t3] = pb[:, :3]
-        q = ~t3
-        if np.any(q):
-            world = np.einsum("ij,ijk->ik", bary[q], self._tri_vertices(tri[q]))
-            param[q, :2] = quad_inverse_bilinear(pt.verts[patch[q]], world)
-        node = h.patch_node[patch].astype(np.int64)
-        param = np.ascontiguousarray(param, dtype=np.float64)
-        n = nd.n
-        descend_to_leaves(node, param, np.ascontiguousarray(nd.n_children[:n]),
-                          np.ascontiguousarray(nd.first_child[:n]).astype(np.int64),
-                          np.ascontiguousarray(nd.nverts[:n]))
-        return node, param
+        return locate_points(self.prepared.scene, self.hierarchy, face_ids, barycentrics, back)
 
     def evaluate(self, face_ids, barycentrics, *, back=None, smooth: bool = True) -> np.ndarray:
         """Radiosity (k,3) W/m^2 at points on scene triangles ``face_ids`` (k,) with
@@ -96,8 +106,8 @@ class Solution:
             tri = np.asarray(face_ids, dtype=np.int64)
             bary = np.asarray(barycentrics, dtype=np.float64).reshape(-1, 3)
             world = np.einsum("ij,ijk->ik", bary, self._tri_vertices(tri))
-            out = out + self.textures.radiosity(node, world, self.hierarchy, self.prepared.directional,
-                                                self.b)
+            src = self.b if self.texture_source_b is None else self.texture_source_b
+            out = out + self.textures.radiosity(node, world, self.hierarchy, self.prepared.directional, src)
         return out
 
     def _smooth(self, node: np.ndarray, param: np.ndarray) -> np.ndarray:

@@ -29,6 +29,7 @@ from .refine import Links, Refiner, Thresholds
 from .convolution.decide import ConvParams, Decider
 from .convolution.textures import ConvTextures
 from .solution import Solution
+from .transport import build_transport, rays_per_leaf, split_for_indirect, sum_bounces
 
 
 @dataclass
@@ -85,6 +86,7 @@ class SolveStats:
     receiver_balance: dict = field(default_factory=dict)
     rays: int = 0
     seconds_total: float = 0.0
+    indirect: dict = field(default_factory=lambda: {"method": "links"})
 
 
 class _State:
@@ -375,6 +377,14 @@ def solve(prepared: Prepared, cfg: SolverConfig, progress=None, budget: Budget |
             _normalise(prepared, links, textures, state.b, cfg.seed, stats)
         stats.seconds_normalisation += time.perf_counter() - t0
 
+    if cfg.indirect == "rays":
+        # Leaves fine enough for the indirect light before the links are refined, so that the
+        # direct light's links are refined onto them too.
+        t0 = time.perf_counter()
+        split = split_for_indirect(prepared, INDIRECT_SPLIT_ALPHA / math.sqrt(quality_factor(cfg.quality)),
+                                   params.area_min_m2, cfg.seed, budget)
+        state.grow()
+        stats.indirect = {"method": "rays", "split": split, "seconds_split": time.perf_counter() - t0}
     for p in range(cfg.refine_passes):
         t0 = time.perf_counter()
         refiner.set_radiosity(state.b, state.b_max, state.b_min)
@@ -396,6 +406,10 @@ def solve(prepared: Prepared, cfg: SolverConfig, progress=None, budget: Budget |
             refiner.plans = []
             textures.rebuild_leaves(h, dirl)
         stats.seconds_convolution += time.perf_counter() - t0
+        if cfg.indirect == "rays":
+            normalise_now()
+            stats.passes = 1
+            break
         # The energy normalisation is done once, for the final links (earlier passes' radiosities
         # only steer refinement: normalising every pass gave the same errors at twice the cost).
         last = p + 1 == cfg.refine_passes
@@ -432,19 +446,77 @@ def solve(prepared: Prepared, cfg: SolverConfig, progress=None, budget: Budget |
         fr, fe = links.recv[redo], links.emit[redo]
         fh = np.where(links.vis[redo] == 2, 2, VIS_PARTIAL).astype(np.int8)
         links = links.take(~redo)
-    # Residual: one more sweep measures how far the answer is from a fixed point.
     state.grow()
-    b_before = state.b.copy()
-    _iterate(state, links, dirl, np.inf, 1, textures)
-    nd = h.nodes
-    leaf = nd.n_children[: nd.n] == 0
-    resid = float(np.abs(state.b[leaf] - b_before[leaf]).max()) if np.any(leaf) else 0.0
-    stats.residual_rel = resid / params.display_white_w_m2
+    texture_source_b = None
+    if cfg.indirect == "rays":
+        texture_source_b = _rays_indirect(prepared, cfg, params, state, links, textures, stats, budget)
+    else:
+        # Residual: one more sweep measures how far the answer is from a fixed point.
+        b_before = state.b.copy()
+        _iterate(state, links, dirl, np.inf, 1, textures)
+        nd = h.nodes
+        leaf = nd.n_children[: nd.n] == 0
+        resid = float(np.abs(state.b[leaf] - b_before[leaf]).max()) if np.any(leaf) else 0.0
+        stats.residual_rel = resid / params.display_white_w_m2
     stats.rays = prepared.rays.rays_cast - rays_before
     stats.seconds_total = time.perf_counter() - t_start
     return Solution(prepared=prepared, links=links, b=state.b, b_samples=state.b_samples,
                     params=params, stats=stats, refine_stats=refiner.stats,
-                    textures=textures, decide_stats=decider.stats if decider else None)
+                    textures=textures, decide_stats=decider.stats if decider else None,
+                    texture_source_b=texture_source_b)
+
+
+# Leaf width over harmonic mean distance to nearby surfaces above which a leaf is split for the
+# indirect light (medium; divided by sqrt(f) per quality step).
+INDIRECT_SPLIT_ALPHA = 0.25
+
+
+def _rays_indirect(prepared: Prepared, cfg: SolverConfig, params: ResolvedParameters, state: _State,
+                   links: Links, textures: ConvTextures, stats: SolveStats, budget: Budget) -> np.ndarray:
+    """Direct light through the links (one gather from the exitance), then every later bounce
+    by ray transport (solve.transport); ``state`` gets the sum. Returns what the convolution
+    textures carry: the exitance, pulled up the hierarchy."""
+    h = prepared.hierarchy
+    nd = h.nodes
+    n = nd.n
+    dirl = prepared.directional
+    t0 = time.perf_counter()
+    emitted = _State(prepared)
+    _iterate(emitted, Links(), dirl, np.inf, 1)                    # B = exitance, pulled up
+    state.b[:], state.b_samples[:] = emitted.b, emitted.b_samples
+    _iterate(state, links, dirl, np.inf, 1, textures)               # B = E + rho H_direct
+    stats.iterations.append(1)
+    stats.seconds_iterate += time.perf_counter() - t0
+    t0 = time.perf_counter()
+    k = rays_per_leaf(int((nd.rho_max[:n] > 0).sum()), quality_factor(cfg.quality), cfg.indirect_rays)
+    tr = build_transport(prepared, k, cfg.seed, budget)
+    rows = tr.leaves
+    reflected = state.b[rows] - nd.exitance[:n][rows]
+    res = sum_bounces(tr, nd.rho[:n][rows], reflected, cfg.tolerance * params.display_white_w_m2,
+                      cfg.max_bounces, budget)
+    add = np.zeros((n, 3))
+    add[rows] = res.b_leaf
+    state.b_samples[rows] += res.b_leaf[:, None, :]
+    # Every node's mean is its leaves' area-weighted mean: pull the indirect light up.
+    area = nd.area[:n]
+    power = add * area[:, None]
+    depth, parent = nd.depth[:n], nd.parent[:n]
+    for d in range(int(depth.max()) if n else 0, 0, -1):
+        ids = np.nonzero(depth == d)[0]
+        np.add.at(power, parent[ids], power[ids])
+    inner = nd.n_children[:n] > 0
+    add[inner] = power[inner] / np.maximum(area[inner], 1e-300)[:, None]
+    state.b += add
+    stats.residual_rel = res.last_bounce_w_m2 / params.display_white_w_m2
+    stats.indirect = {
+        "method": "rays", "rays_per_leaf": int(tr.rays_per_leaf), "receivers": int(len(tr.receivers)),
+        "rays": int(tr.rays_cast), "rays_landing": int(len(tr.hit_leaf)),
+        "bounces": int(res.bounces), "max_bounces": int(cfg.max_bounces),
+        "last_bounce_rel": float(stats.residual_rel), "bytes": int(tr.nbytes),
+        **stats.indirect,
+        "seconds_tracing": float(tr.seconds), "seconds_bounces": float(res.seconds)}
+    stats.seconds_iterate += time.perf_counter() - t0
+    return emitted.b
 
 
 def direct_light(sol: Solution) -> Solution:

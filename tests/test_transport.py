@@ -1,0 +1,129 @@
+"""Ray transport of indirect light (solve.transport, SolverConfig.indirect = "rays")."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import box_scene
+
+from texvis_bake.config import SolverConfig
+from texvis_bake.errors import ConfigError
+from texvis_bake.prepare import prepare
+from texvis_bake.solve.solver import solve
+from texvis_bake.solve.transport import build_transport, split_for_indirect, sum_bounces
+
+
+def _leaf_rows(prepared):
+    nd = prepared.hierarchy.nodes
+    n = nd.n
+    return np.nonzero((nd.n_children[:n] == 0) & (nd.kind[:n] == 0))[0]
+
+
+def test_every_ray_lands_in_a_closed_box():
+    prepared = prepare(box_scene(rho=0.5, exitance=0.0))
+    try:
+        prepared.hierarchy.subdivide(_leaf_rows(prepared))
+        tr = build_transport(prepared, 16, seed=1)
+        assert tr.rays_cast == 16 * len(tr.receivers)
+        assert len(tr.hit_leaf) == tr.rays_cast                  # closed: nothing escapes
+        assert np.all(np.diff(tr.offsets) == 16)
+        assert tr.hit_leaf.min() >= 0 and tr.hit_leaf.max() < len(tr.leaves)
+        # A ray never lands on the leaf it left (a flat element cannot see itself).
+        own = np.repeat(tr.receivers, np.diff(tr.offsets))
+        assert np.all(tr.hit_leaf != own)
+    finally:
+        prepared.close()
+
+
+def test_bounces_sum_the_geometric_series_and_stop_at_max_bounces():
+    prepared = prepare(box_scene(rho=0.5, exitance=0.0))
+    try:
+        tr = build_transport(prepared, 64, seed=1)
+        m = len(tr.leaves)
+        ones = np.ones((m, 3))
+        full = sum_bounces(tr, 0.5 * ones, ones, tol_abs=1e-9, max_bounces=200)
+        np.testing.assert_allclose(full.b_leaf, 1.0, rtol=1e-8)   # 1/2 + 1/4 + ... = 1
+        three = sum_bounces(tr, 0.5 * ones, ones, tol_abs=0.0, max_bounces=3)
+        np.testing.assert_allclose(three.b_leaf, 0.875, rtol=1e-12)
+        assert three.bounces == 3
+        # Reflectance 1 in a closed box traps light for ever: summed as far as the references
+        # go, finite and reported.
+        trapped = sum_bounces(tr, ones, ones, tol_abs=1e-9, max_bounces=64)
+        assert trapped.bounces == 64
+        np.testing.assert_allclose(trapped.b_leaf, 64.0, rtol=1e-12)
+    finally:
+        prepared.close()
+
+
+@pytest.mark.parametrize("rho", [0.5, 0.8])
+def test_furnace_with_ray_transport(rho):
+    """Uniform emission and reflectance in a closed box: B = E / (1 - rho) everywhere, with
+    the direct light through links and every later bounce through rays."""
+    scene = box_scene(rho=rho, exitance=1.0)
+    expected = 1.0 / (1.0 - rho)
+    prepared = prepare(scene)
+    try:
+        sol = solve(prepared, SolverConfig(indirect="rays", display_white=expected, eps_max=0.003 * expected,
+                                           tolerance=1e-6))
+        nd = sol.hierarchy.nodes
+        leaf = _leaf_rows(prepared)
+        b = sol.b[leaf]
+        a = nd.area[leaf]
+        # The direct light's links come from one refine pass (emitters only): every element
+        # within 1.5 %, the mean within 0.1 %.
+        assert np.abs(b / expected - 1).max() < 0.015
+        assert abs((a * b[:, 0]).sum() / a.sum() / expected - 1) < 1e-3
+        st = sol.stats.indirect
+        assert st["method"] == "rays" and st["rays_landing"] >= 0.999 * st["rays"]
+        assert st["last_bounce_rel"] <= 1e-6 and st["bounces"] < st["max_bounces"]
+        # Parents hold their leaves' area-weighted mean.
+        root = sol.hierarchy.root
+        assert sol.b[root] == pytest.approx((a[:, None] * b).sum(0) / a.sum(), rel=1e-6)
+    finally:
+        prepared.close()
+
+
+def test_ray_transport_balances_energy_in_a_closed_box():
+    """Emitted = absorbed power with one emitting face (rho = 0.7)."""
+    scene = box_scene(rho=0.7, exitance=0.0)
+    lit = scene.triangle_normals()[:, 1] < -0.5
+    scene.material_names.append("ceiling")
+    scene.material_reflectance = np.vstack([scene.material_reflectance, [0.7, 0.7, 0.7]])
+    scene.material_exitance = np.vstack([scene.material_exitance, [5.0, 5.0, 5.0]])
+    scene.tri_material[lit] = len(scene.material_names) - 1
+    prepared = prepare(scene)
+    try:
+        sol = solve(prepared, SolverConfig(indirect="rays", tolerance=1e-7))
+        nd = sol.hierarchy.nodes
+        leaf = _leaf_rows(prepared)
+        b, e, rho, a = sol.b[leaf, 0], nd.exitance[leaf, 0], nd.rho[leaf, 0], nd.area[leaf]
+        absorbed = ((1 - rho) * (b - e) / rho * a).sum()
+        assert absorbed == pytest.approx((e * a).sum(), rel=0.01)
+    finally:
+        prepared.close()
+
+
+def test_elements_are_split_towards_concave_edges():
+    """A leaf is split while wider than alpha x the harmonic mean distance to what surrounds
+    it: in a closed box the leaves along the edges end smaller than those mid-face."""
+    prepared = prepare(box_scene(rho=0.5, exitance=0.0))
+    try:
+        info = split_for_indirect(prepared, alpha=0.5, area_min_m2=1e-4, seed=1)
+        assert info["split_per_round"][0] > 0
+        nd = prepared.hierarchy.nodes
+        leaf = _leaf_rows(prepared)
+        c = nd.centre[leaf]
+        floor = np.abs(c[:, 1] + 0.5) < 1e-6
+        edge_dist = np.minimum.reduce([0.5 - np.abs(c[:, 0]), 0.5 - np.abs(c[:, 2])])
+        near = floor & (edge_dist < 0.1)
+        mid = floor & (edge_dist > 0.3)
+        assert near.any() and mid.any()
+        assert np.median(nd.area[leaf][near]) < 0.5 * np.median(nd.area[leaf][mid])
+    finally:
+        prepared.close()
+
+
+def test_indirect_method_is_validated():
+    from texvis_bake.config import build
+
+    with pytest.raises(ConfigError, match="indirect"):
+        build(SolverConfig, {"indirect": "photons"}, "<test>")

@@ -1,0 +1,235 @@
+"""Indirect light by ray transport between leaf elements (``SolverConfig.indirect = "rays"``).
+
+Every reflecting leaf element casts a fixed, seeded set of cosine-distributed rays (stratified in
+direction, jittered over the element); each ray's first hit names the leaf it lands on. One
+bounce of light is then
+
+    b'_i = rho_i * (1/K) * sum over i's K rays of B_hit,
+
+the Monte Carlo estimate of rho_i * sum_j F_ij B_j with the rays as the form factors. It cannot
+deliver more than a leaf's hemisphere holds (a ray lands once or not at all), so closed rooms of
+high reflectance keep their energy without normalisation or clamps, and far-apart clusters
+exchange exactly what the rays between them carry. The bounces are summed up to ``max_bounces``
+(the references' path depth) or until one adds less than the tolerance; a room whose surfaces
+reflect everything (rho = 1 fixtures that trap light) is thus summed as far as the references go,
+not to infinity.
+
+The direct light (emitters through the hierarchy's links and convolution textures) is what the
+first bounce reflects; the ray transport carries everything after it.
+
+Memory: one int32 per ray that hits a reflecting side (the hit leaf), one int64 offset per leaf.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from numba import njit, prange
+
+from ..limits import Budget
+from ..prepare.hierarchy import ELEMENT
+from ..prepare.raytrace import hemisphere_rays
+from .solution import locate_points
+
+# Rays are cast and located in chunks of about this many (origins, directions and hits: ~80 B each).
+CHUNK_RAYS = 1 << 21
+
+
+@dataclass
+class RayTransport:
+    """The fixed ray set: rays cast from ``receivers`` that land on a leaf, grouped by receiver.
+
+    leaves (L,) int64: node ids of every leaf element (rows of the radiosity arrays below).
+    receivers (R,) int64: rows of ``leaves`` that cast rays (reflecting leaves).
+    offsets (R+1,) int64: rays of receiver k are ``hit_leaf[offsets[k]:offsets[k+1]]``.
+    hit_leaf (m,) int32: row in ``leaves`` of the leaf each ray landed on (rays that escape or hit
+    a side that does not reflect are not stored: they carry nothing).
+    rays_per_leaf: K, rays cast per receiver (a square: side x side strata)."""
+
+    leaves: np.ndarray
+    receivers: np.ndarray
+    offsets: np.ndarray
+    hit_leaf: np.ndarray
+    rays_per_leaf: int
+    rays_cast: int = 0
+    seconds: float = 0.0
+
+    @property
+    def nbytes(self) -> int:
+        return int(self.offsets.nbytes + self.hit_leaf.nbytes + self.receivers.nbytes + self.leaves.nbytes)
+
+    def mean_hit_radiosity(self, b_leaf: np.ndarray) -> np.ndarray:
+        """(R,3): for each receiver, (1/K) * sum of ``b_leaf`` (L,3) over the leaves its rays hit."""
+        return _gather(self.offsets, self.hit_leaf, np.ascontiguousarray(b_leaf, dtype=np.float64),
+                       1.0 / self.rays_per_leaf)
+
+
+@njit(parallel=True, cache=True)
+def _gather(offsets, hit_leaf, b, inv_k):
+    r = offsets.shape[0] - 1
+    out = np.zeros((r, 3))
+    for k in prange(r):
+        s0 = 0.0
+        s1 = 0.0
+        s2 = 0.0
+        for q in range(offsets[k], offsets[k + 1]):
+            j = hit_leaf[q]
+            s0 += b[j, 0]
+            s1 += b[j, 1]
+            s2 += b[j, 2]
+        out[k, 0] = s0 * inv_k
+        out[k, 1] = s1 * inv_k
+        out[k, 2] = s2 * inv_k
+    return out
+
+
+def rays_per_leaf(n_receivers: int, quality_factor: float, requested: int | None) -> int:
+    """K as a square side^2: ``requested`` if given, else about 2^22 * f rays in all, between
+    64 f (at least 16) and 1024 per leaf."""
+    if requested is not None:
+        k = int(requested)
+    else:
+        lo = max(16.0, 64.0 * quality_factor)
+        k = int(min(max((1 << 22) * quality_factor / max(n_receivers, 1), lo), 1024))
+    side = max(int(math.ceil(math.sqrt(max(k, 1)))), 1)
+    return side * side
+
+
+def build_transport(prepared, k: int, seed: int, budget: Budget | None = None) -> RayTransport:
+    """Cast ``k`` rays from every reflecting leaf element of ``prepared.hierarchy`` and record
+    the leaf each one lands on."""
+    t0 = time.perf_counter()
+    h = prepared.hierarchy
+    nd = h.nodes
+    n = nd.n
+    scene = prepared.scene
+    rays = prepared.rays
+    leaves = np.nonzero((nd.n_children[:n] == 0) & (nd.kind[:n] == ELEMENT))[0].astype(np.int64)
+    row_of = np.full(n, -1, dtype=np.int64)
+    row_of[leaves] = np.arange(len(leaves))
+    receivers = np.nonzero(nd.rho_max[leaves] > 0)[0].astype(np.int64)
+    side = int(round(math.sqrt(k)))
+    k = side * side
+    tri_normal = scene.triangle_normals()
+    pt = h.patches
+    rng = np.random.default_rng([int(seed), 0x7A7])
+    per_chunk = max(1, CHUNK_RAYS // k)
+    counts = np.zeros(len(receivers), dtype=np.int64)
+    parts = []
+    cast = 0
+    verts, nverts, normal = nd.verts[:n], nd.nverts[:n], nd.normal[:n]
+    for c0 in range(0, len(receivers), per_chunk):
+        rows = receivers[c0:c0 + per_chunk]
+        jitter = rng.random((len(rows), k, 4))
+        o, d = hemisphere_rays(verts, nverts, normal, leaves[rows], side, jitter, rays.epsilon_m)
+        prim, _, u, v = rays.intersect(o, d)
+        cast += len(prim)
+        hit = np.nonzero(prim >= 0)[0]
+        tri = prim[hit]
+        back = np.einsum("ij,ij->i", tri_normal[tri], d[hit]) > 0
+        # The side a ray meets must reflect: a single-sided triangle seen from behind absorbs.
+        ok = np.where(back, pt.tri_back[tri], pt.tri_front[tri]) >= 0
+        hit, tri, back = hit[ok], tri[ok], back[ok]
+        bary = np.column_stack([1.0 - u[hit] - v[hit], u[hit], v[hit]])
+        node, _ = locate_points(scene, h, tri, bary, back)
+        target = row_of[node]
+        keep = target >= 0
+        # Rays come out grouped by receiver, in order: a count per receiver makes the offsets.
+        counts[c0:c0 + len(rows)] += np.bincount(hit[keep] // k, minlength=len(rows))
+        parts.append(target[keep].astype(np.int32))
+        if budget is not None:
+            budget.check("tracing indirect light")
+    offsets = np.zeros(len(receivers) + 1, dtype=np.int64)
+    np.cumsum(counts, out=offsets[1:])
+    hit_leaf = np.concatenate(parts) if parts else np.zeros(0, dtype=np.int32)
+    return RayTransport(leaves, receivers, offsets, hit_leaf, k, cast, time.perf_counter() - t0)
+
+
+# Probe rays per leaf for the split test (4 x 4 strata) and most rounds of splitting.
+PROBE_SIDE = 4
+SPLIT_ROUNDS = 8
+
+
+def split_for_indirect(prepared, alpha: float, area_min_m2: float, seed: int,
+                       budget: Budget | None = None) -> dict:
+    """Subdivide leaf elements until each is no wider than ``alpha`` times the harmonic mean
+    distance to the surfaces around it (Ward's split-sphere bound on how fast irradiance from
+    nearby geometry varies: near a concave edge or a contact that distance shrinks, far from
+    everything it grows), or until its children would be smaller than ``area_min_m2``.
+    A leaf's indirect light is one value (smooth-shaded between leaves), so this is what
+    resolves the indirect light along edges and contacts. Returns counts per round."""
+    h = prepared.hierarchy
+    nd = h.nodes
+    rays = prepared.rays
+    rng = np.random.default_rng([int(seed), 0x5B1])
+    k = PROBE_SIDE * PROBE_SIDE
+    n = nd.n
+    todo = np.nonzero((nd.n_children[:n] == 0) & (nd.kind[:n] == ELEMENT) & (nd.rho_max[:n] > 0))[0]
+    split_per_round = []
+    probed = 0
+    for _ in range(SPLIT_ROUNDS):
+        todo = todo[nd.area[todo] >= 4.0 * area_min_m2]
+        if len(todo) == 0:
+            break
+        n = nd.n
+        inv_mean = np.zeros(len(todo))
+        per_chunk = max(1, CHUNK_RAYS // k)
+        for c0 in range(0, len(todo), per_chunk):
+            ids = todo[c0:c0 + per_chunk]
+            jitter = rng.random((len(ids), k, 4))
+            o, d = hemisphere_rays(nd.verts[:n], nd.nverts[:n], nd.normal[:n], ids, PROBE_SIDE, jitter,
+                                   rays.epsilon_m)
+            prim, t, _, _ = rays.intersect(o, d)
+            inv = np.where(prim >= 0, 1.0 / np.maximum(t, 1e-9), 0.0)
+            inv_mean[c0:c0 + len(ids)] = inv.reshape(len(ids), k).mean(axis=1)
+            probed += len(prim)
+        width = np.linalg.norm(nd.hi[todo] - nd.lo[todo], axis=1)
+        split = todo[width * inv_mean > alpha]          # width > alpha * harmonic mean distance
+        split_per_round.append(int(len(split)))
+        if len(split) == 0:
+            break
+        first = h.subdivide(split)
+        todo = (first[:, None] + np.arange(4)[None, :]).reshape(-1)
+        if budget is not None:
+            budget.check("splitting elements for indirect light")
+    return {"split_per_round": split_per_round, "probe_rays": int(probed), "alpha": float(alpha)}
+
+
+@dataclass
+class IndirectResult:
+    """Indirect radiosity (L,3) W/m^2 per leaf (rows of ``RayTransport.leaves``) and how it was
+    reached."""
+
+    b_leaf: np.ndarray
+    bounces: int
+    last_bounce_w_m2: float
+    seconds: float
+    stats: dict = field(default_factory=dict)
+
+
+def sum_bounces(tr: RayTransport, rho_leaf: np.ndarray, reflected_leaf: np.ndarray, tol_abs: float,
+                max_bounces: int, budget: Budget | None = None) -> IndirectResult:
+    """Indirect light at every leaf: the sum of bounces 2..max_bounces+1 of the light whose first
+    reflection is ``reflected_leaf`` (L,3) W/m^2 (the direct light's reflected radiosity),
+    with leaf reflectances ``rho_leaf`` (L,3). Stops once a bounce changes no leaf by more than
+    ``tol_abs`` W/m^2."""
+    t0 = time.perf_counter()
+    rho_r = np.ascontiguousarray(rho_leaf[tr.receivers])
+    total = np.zeros_like(reflected_leaf)
+    current = np.ascontiguousarray(reflected_leaf, dtype=np.float64)
+    bounces = 0
+    last = 0.0
+    while bounces < max_bounces:
+        nxt = np.zeros_like(total)
+        nxt[tr.receivers] = rho_r * tr.mean_hit_radiosity(current)
+        total += nxt
+        bounces += 1
+        last = float(nxt.max()) if len(nxt) else 0.0
+        current = nxt
+        if last <= tol_abs:
+            break
+        if budget is not None:
+            budget.check("summing indirect bounces")
+    return IndirectResult(total, bounces, last, time.perf_counter() - t0)
