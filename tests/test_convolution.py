@@ -266,7 +266,7 @@ def test_direct_light_alone_matches_the_reference_direct_light():
     from texvis_bake.solve.solver import direct_light
 
     scene = _floor_scene(plates=[(0.1, 0.0, 0.25, 0.6)])
-    sol = _solve(scene)
+    sol = _solve(scene, indirect="links")       # the plate's bounce through links, as measured
     assert len(sol.textures) >= 1
     tri, bary, _ = _penumbra_points(scene, sol.prepared.rays, 400, seed=5)
     white = sol.params.display_white_w_m2
@@ -451,7 +451,9 @@ def test_lit_wall_with_a_shadow_is_a_textured_source():
                double_sided=True)
     _quad_mesh(b, "floor", [_plate(0, 0, 1.0, 0.0)], grey)
     _quad_mesh(b, "block", [_plate(0.0, 0.5, 0.15, 0.4)], grey, double_sided=True)
-    sol = _solve(b.build(), eps_max=0.01)
+    # Reflected light travels through links (and their convolution textures) only with
+    # indirect = "links"; ray transport carries it without textures.
+    sol = _solve(b.build(), eps_max=0.01, indirect="links")
     assert sol.textures.summary()["textured_sources"] >= 1
     assert np.all(np.isfinite(sol.b))
     tri = np.arange(sol.prepared.scene.n_triangles)

@@ -32,7 +32,7 @@ def test_accounting_predicts_the_solvers_energy_balance_exactly():
     prepared = prepare(room(add, **kw))
     try:
         for conv in (False, True):
-            sol = solve(prepared, SolverConfig(quality="low", no_convolution=not conv, tolerance=1e-7,
+            sol = solve(prepared, SolverConfig(quality="low", indirect="links", no_convolution=not conv, tolerance=1e-7,
                                                no_energy_normalisation=True))
             measured, predicted = _balance(sol)
             assert abs(measured[1] - 1) > 2e-3          # something to predict
@@ -85,12 +85,13 @@ def test_normalisation_balances_a_closed_room_and_leaves_an_open_scene_near_alon
     add, kw, _ = CASES["emitter edge-on to and behind receivers"]
     prepared = prepare(room(add, **kw))
     try:
-        before, _ = _balance(solve(prepared, SolverConfig(quality="low", no_energy_normalisation=True)))
+        before, _ = _balance(solve(prepared, SolverConfig(quality="low", indirect="links",
+                                                          no_energy_normalisation=True)))
     finally:
         prepared.close()
     prepared = prepare(room(add, **kw))
     try:
-        sol = solve(prepared, SolverConfig(quality="low"))
+        sol = solve(prepared, SolverConfig(quality="low", indirect="links"))
         after, predicted = _balance(sol)
     finally:
         prepared.close()
@@ -101,7 +102,7 @@ def test_normalisation_balances_a_closed_room_and_leaves_an_open_scene_near_alon
     # Open box: every patch's target is a noisy estimate, so scales stay close to 1.
     prepared = prepare(_open_box())
     try:
-        sol = solve(prepared, SolverConfig(quality="low"))
+        sol = solve(prepared, SolverConfig(quality="low", indirect="links"))
         assert 0.9 < sol.links.scale.min() <= sol.links.scale.max() < 1.1
     finally:
         prepared.close()

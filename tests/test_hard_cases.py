@@ -289,9 +289,32 @@ def test_lamp_facing_the_ceiling_close_below_keeps_its_light_in_the_gap():
                           "whole room), while the display white - estimated by Monte Carlo, from the true, tiny "
                           "light level - makes eps_max so small that the whole room is refined to area_min "
                           "(1 mm: 17 s at draft; 0.1 mm: past the limits, which stop it with a clear error)")
-def test_flush_mounted_lamp_under_the_ceiling():
+def test_flush_mounted_lamp_under_the_ceiling_through_links():
     prepared = prepare(_lamp_facing_ceiling(1e-4))
     try:
-        solve(prepared, SolverConfig(quality="draft", time_limit=3.0))
+        solve(prepared, SolverConfig(quality="draft", time_limit=3.0, indirect="links"))
+    finally:
+        prepared.close()
+
+
+def test_flush_mounted_lamp_under_the_ceiling_keeps_its_light_with_ray_transport():
+    """The same lamp 0.1 mm below the ceiling with the indirect light carried by rays: a ray
+    escapes the gap only through the slit, so the room outside gets a millionth of what the
+    ceiling above the lamp gets (measured 9.7e5 times less), in well under the time limit."""
+    prepared = prepare(_lamp_facing_ceiling(1e-4))
+    try:
+        sol = solve(prepared, SolverConfig(quality="draft", time_limit=3.0, indirect="rays"))
+        nd = sol.hierarchy.nodes
+        n = nd.n
+        leaf = (nd.n_children[:n] == 0) & (nd.kind[:n] == 0)
+        c, nrm, a = nd.centre[:n][leaf], nd.normal[:n][leaf], nd.area[:n][leaf]
+        b, e = sol.b[:n][leaf].max(axis=1), nd.exitance[:n][leaf].max(axis=1)
+        above = (nrm[:, 1] < -0.5) & (np.abs(c[:, 0]) < 0.5) & (np.abs(c[:, 2]) < 0.5)
+        rest = ~above & (e == 0)
+
+        def mean(m):
+            return float((b[m] * a[m]).sum() / a[m].sum())
+
+        assert mean(above) > 1e5 * mean(rest), (mean(above), mean(rest))
     finally:
         prepared.close()

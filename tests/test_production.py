@@ -86,16 +86,35 @@ def test_dense_clutter_in_a_white_room_converges_and_matches_the_reference_bette
         ours = sol.evaluate(tri, bary)[:, 1]
         return float(np.mean(np.abs(ours / ref - 1))), float(ours.mean() / ref.mean())
 
-    sol = _solve(scene, quality="draft")
+    sol = _solve(scene, quality="draft", indirect="links")
     assert sol.stats.iterations[-1] < 100 and sol.stats.residual_rel < 1e-3, sol.stats
     assert sol.stats.receiver_balance["form_factor_sum_max"] > 2.0          # there was something to cut
     assert _max_leaf(sol) < LAMP / (1 - RHO)
     balanced, mean_ratio = error(sol)
     monkeypatch.setattr(gather, "FORM_FACTOR_SLACK", 1e9)
     monkeypatch.setattr(gather, "CONTRACTION", 1e9)
-    raw, _ = error(_solve(scene, quality="draft"))
+    raw, _ = error(_solve(scene, quality="draft", indirect="links"))
     assert balanced < 0.9 * raw, (balanced, raw)
     assert 0.6 < mean_ratio < 1.1, mean_ratio
+
+
+@pytest.mark.xfail(strict=True, reason="known: with ray transport the balls' undersides are 2.4x the reference "
+                   "(0.65 against 0.27) and their tops 0.8x (0.57 against 0.70): their direct light comes "
+                   "through links to clusters too small to open, pushed to the members by orientation alone; "
+                   "the room around them is within 0.2 % (0.595 against 0.596)")
+def test_dense_clutter_with_ray_transport_matches_the_reference():
+    from texvis_bake.reference import ReferenceEstimator, sample_surface_points
+
+    scene = _white_room(_clutter)
+    balls = np.array([n.startswith("ball") for n in scene.object_names])[scene.tri_object]
+    tri, bary = sample_surface_points(scene, 400, seed=3, tri_mask=balls)
+    prepared = prepare(scene)
+    try:
+        ref = ReferenceEstimator(scene, prepared.rays).radiosity(tri, bary, samples=512, seed=4).radiosity[:, 1]
+    finally:
+        prepared.close()
+    ours = _solve(scene, quality="draft", indirect="rays").evaluate(tri, bary)[:, 1]
+    assert 0.9 < ours.mean() / ref.mean() < 1.1, ours.mean() / ref.mean()
 
 
 def test_lightmap_shows_the_inside_of_a_room_modelled_facing_out():

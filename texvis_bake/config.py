@@ -116,7 +116,7 @@ class SolverConfig:
         "leaf element, 256 per emitting one) say reaches a surface, where the two differ by "
         "more than the samples' noise (closed scenes then balance energy within 1%).")
     indirect: str = param(
-        "links", "", "How light travels after its first reflection: 'links' through the "
+        "rays", "", "How light travels after its first reflection: 'links' through the "
         "hierarchy's links like the direct light (the seed's method; cluster links carry it "
         "between distant groups), 'rays' by a fixed set of rays cast from every leaf element "
         "(solve.transport: needs no energy normalisation, refines links only for the direct "
