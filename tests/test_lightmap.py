@@ -236,6 +236,31 @@ def test_xatlas_call_that_hangs_is_run_again_then_refused(tmp_path, monkeypatch)
         xatlas_jobs.XatlasWorkers(1).charts([box])
 
 
+def test_idle_xatlas_worker_is_killed_before_its_time_limit(monkeypatch):
+    """xatlas has been seen to stop idle inside Atlas.generate: a worker that uses no CPU for
+    IDLE_SECONDS is taken as hung at once, not at its (long) time limit; a busy one is not."""
+    import sys
+    import time
+
+    from texvis_bake.bake import xatlas_jobs
+    from texvis_bake.errors import BakeError
+
+    monkeypatch.setattr(xatlas_jobs, "IDLE_SECONDS", 2.0)
+    monkeypatch.setattr(xatlas_jobs, "SECONDS_BASE", 60.0)
+    box = (np.array([(0, 0, 0), (1, 0, 0), (0, 1, 0)], dtype=float), np.array([[0, 1, 2]], dtype=np.uint32))
+    monkeypatch.setattr(xatlas_jobs, "worker_command", lambda: [sys.executable, "-c", "import time; time.sleep(60)"])
+    t0 = time.monotonic()
+    with pytest.raises(BakeError, match="twice"):
+        xatlas_jobs.XatlasWorkers(1).charts([box])
+    assert time.monotonic() - t0 < 20.0
+    # Busy for 4 s (twice the idle limit), then the real work: not killed.
+    busy = "import time\nt = time.time()\nwhile time.time() - t < 4: pass\n" \
+           "from texvis_bake.bake.xatlas_jobs import _worker_main\n_worker_main()\n"
+    monkeypatch.setattr(xatlas_jobs, "worker_command", lambda: [sys.executable, "-c", busy])
+    workers = xatlas_jobs.XatlasWorkers(1)
+    assert workers.charts([box])[0].shape == (1, 3, 2) and workers.retries == 0
+
+
 def test_cli_warns_of_under_sampled_objects(tmp_path, samples_dir, capsys):
     from texvis_bake.cli import main
 

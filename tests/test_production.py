@@ -189,6 +189,15 @@ def test_bench_scenes_bakes_a_scene_in_a_fresh_process(tmp_path, samples_dir, ca
     assert row["links"] > 0 and row["bytes_per_link"] > 0
 
 
+def test_bench_scenes_refuses_an_unknown_indirect_method(tmp_path, samples_dir, capsys):
+    from texvis_bake.cli import main
+
+    code = main(["bench", "scenes", str(samples_dir / "occluder_floor.usda"), "--indirect", "links,photons",
+                 "--no-mitsuba", "-o", str(tmp_path)])
+    assert code != 0 and "photons" in capsys.readouterr().err
+    assert not (tmp_path / "bench_scenes.json").exists()
+
+
 def test_cluster_samples_of_a_thin_floor_slab_lie_on_its_lit_top():
     """A floor modelled as a 1 cm closed double-sided slab with nothing below it (the bathroom's
     floor): its underside faces only the void. Its clusters' four receiving samples lie on

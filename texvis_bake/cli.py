@@ -83,8 +83,8 @@ def build_parser() -> argparse.ArgumentParser:
                        "with the growth exponent")
     bench.add_argument("--mitsuba-spp", type=int, default=1024, help="scenes: Mitsuba samples per pixel")
     bench.add_argument("--no-mitsuba", action="store_true", help="scenes: skip the Mitsuba check")
-    bench.add_argument("--indirect", default="links", help="scenes: indirect light method(s) to bake with: "
-                       "links, rays, or links,rays for both side by side (default links)")
+    bench.add_argument("--indirect", default="rays", help="scenes: indirect light method(s) to bake with: "
+                       "rays, links, or links,rays for both side by side (default rays, the solver's default)")
     bench.add_argument("-o", "--output", default=None, help="scenes: output directory (default out/bench_scenes)")
     bench.add_argument("--sizes", default=None, help="polygon counts (solve; default "
                        "1000,4000,16000,64000) or triangle counts (atlas; default 20000,70000)")

@@ -17,6 +17,7 @@ import pickle
 import subprocess
 import sys
 import threading
+import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -28,6 +29,20 @@ OBJECT_ATLAS_SIDE = 64.0     # texels: the side each object's own chart atlas is
 SECONDS_BASE = 60.0          # time limit of one xatlas call: this plus SECONDS_PER_TRIANGLE each,
 SECONDS_PER_TRIANGLE = 5e-3  # 20x the measured 0.25 ms per triangle of chart computation
 CHUNK_TRIANGLES = 40_000     # chart jobs are batched to about this many triangles per call
+# A worker that uses no CPU for this long is hung (xatlas has been seen to stop idle inside
+# Atlas.generate) and is killed at once instead of at its time limit.
+IDLE_SECONDS = 15.0
+POLL_SECONDS = 1.0
+
+
+def _cpu_seconds(pid: int) -> float | None:
+    """User + system CPU seconds of process ``pid`` (Linux /proc), None where unknown."""
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as f:
+            fields = f.read().rsplit(b")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError):
+        return None
 
 
 def object_charts(meshes: list[tuple[np.ndarray, np.ndarray]]) -> list[np.ndarray]:
@@ -134,18 +149,40 @@ class XatlasWorkers:
                                     stderr=subprocess.DEVNULL)
             self._procs.add(proc)
         try:
-            out, _ = proc.communicate(pickle.dumps((name, args), protocol=pickle.HIGHEST_PROTOCOL),
-                                      timeout=_time_limit(triangles))
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.communicate()
-            return None
+            out = self._wait(proc, pickle.dumps((name, args), protocol=pickle.HIGHEST_PROTOCOL),
+                             _time_limit(triangles))
+            if out is None:
+                proc.kill()
+                proc.communicate()
+                return None
         finally:
             with self._lock:
                 self._procs.discard(proc)
         if proc.returncode != 0 or self._closed:
             return None
         return pickle.loads(out)
+
+    @staticmethod
+    def _wait(proc: subprocess.Popen, data: bytes, limit_s: float) -> bytes | None:
+        """The worker's output, or None when it passed ``limit_s`` or sat idle (no CPU time
+        used) for IDLE_SECONDS."""
+        start = time.monotonic()
+        last_cpu, last_change = None, start
+        first = True
+        while True:
+            try:
+                out, _ = proc.communicate(data if first else None, timeout=POLL_SECONDS)
+                return out
+            except subprocess.TimeoutExpired:
+                first = False
+            now = time.monotonic()
+            if now - start > limit_s:
+                return None
+            cpu = _cpu_seconds(proc.pid)
+            if cpu is None or cpu != last_cpu:
+                last_cpu, last_change = cpu, now
+            elif now - last_change > IDLE_SECONDS:
+                return None
 
     def _run(self, calls: list[tuple[str, tuple, int]], what: str) -> list:
         """Results of each ``(name, args, triangles)`` call; one that times out or dies is run
@@ -158,7 +195,7 @@ class XatlasWorkers:
                 out = self._call(*call)
             if out is None:
                 raise BakeError(f"xatlas did not finish {what} ({call[2]:,} triangles) within "
-                                f"{_time_limit(call[2]):.0f} s, twice (hung or crashed)")
+                                f"{_time_limit(call[2]):.0f} s, twice (hung, idle or crashed)")
             return out
 
         if len(calls) == 1 or self.workers == 1:

@@ -71,7 +71,7 @@ def decimate(scene, target_triangles: int):
                    tri_source_face=np.arange(len(tri), dtype=np.int64), corner_uv0=None, corner_uv1=None)
 
 
-def _child(scene_path: str, out: str, quality: str, target: int, indirect: str = "links") -> int:
+def _child(scene_path: str, out: str, quality: str, target: int, indirect: str = "rays") -> int:
     """One bake in this (fresh) process; the report goes beside ``out``."""
     from ..config import BakeJob, SolverConfig
     from ..io import read_scene
@@ -92,7 +92,7 @@ def _child(scene_path: str, out: str, quality: str, target: int, indirect: str =
 
 
 def bake_in_fresh_process(scene: Path, out_dir: Path, quality: str, target: int = 0, cold: bool = True,
-                          indirect: str = "links") -> dict:
+                          indirect: str = "rays") -> dict:
     """Bake ``scene`` (decimated to ``target`` triangles when > 0) in a new Python process;
     returns its report plus ``wall_s`` and ``peak_rss_gib`` measured from outside. ``cold``: with
     an empty cache folder (no cached lightmap charts or cost calibration), as on a new machine."""
@@ -157,7 +157,7 @@ def growth_exponent(sizes, seconds) -> float:
 
 
 def run(scenes: list[Path], out_dir: Path, quality: str = "medium", scaling: bool = False,
-        mitsuba_spp: int = 1024, mitsuba: bool = True, indirect: tuple[str, ...] = ("links",)) -> dict:
+        mitsuba_spp: int = 1024, mitsuba: bool = True, indirect: tuple[str, ...] = ("rays",)) -> dict:
     """Bake each scene with each indirect method in ``indirect`` (one fresh process each, side
     by side in this run), check each against Mitsuba, optionally the scaling series."""
     rows, checks, scaling_rows = [], {}, {}
@@ -225,7 +225,7 @@ def print_table(result: dict) -> None:
 
 
 def main(scenes: list[str], out: str | None, quality: str, scaling: bool, spp: int, mitsuba: bool,
-         indirect: str = "links") -> int:
+         indirect: str = "rays") -> int:
     from ..errors import ConfigError
 
     paths = [Path(s) for s in scenes] if scenes else [p for p in DEFAULT_SCENES if p.is_file()]
@@ -241,7 +241,7 @@ def main(scenes: list[str], out: str | None, quality: str, scaling: bool, spp: i
     for m in methods:
         if m not in ("links", "rays"):
             raise ConfigError(f"bench scenes: --indirect {m!r}: must be links, rays or links,rays")
-    print_table(run(paths, out_dir, quality, scaling, spp, mitsuba, methods or ("links",)))
+    print_table(run(paths, out_dir, quality, scaling, spp, mitsuba, methods or ("rays",)))
     print(f"\nfiles in {out_dir}")
     return 0
 
