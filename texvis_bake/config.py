@@ -111,7 +111,7 @@ class SolverConfig:
         False, "", "Plain hierarchical radiosity: shadows only from refined standard links "
         "(the seed's Fig. 14 comparison).")
     no_energy_normalisation: bool = param(
-        False, "", "Keep the links' transfers as estimated instead of scaling them so that each "
+        False, "", "With indirect = 'links': keep the links' transfers as estimated instead of scaling them so that each "
         "patch sends out the fraction of its light that ray-traced hemisphere samples (16 per "
         "leaf element, 256 per emitting one) say reaches a surface, where the two differ by "
         "more than the samples' noise (closed scenes then balance energy within 1%).")

@@ -71,7 +71,9 @@ def build_report(*, job, scene, prepared, solution, times: dict, output: str) ->
             "refinement": rs,
             "energy_normalisation": ({"seconds": solution.stats.seconds_normalisation,
                                       **solution.stats.normalisation}
-                                     if solution.stats.normalisation else "disabled"),
+                                     if solution.stats.normalisation else
+                                     "not used (indirect = rays: the links carry the direct light only)"
+                                     if solution.stats.indirect.get("method") == "rays" else "disabled"),
             "receiver_balance": solution.stats.receiver_balance,
         },
         "effects": _effects(solution),

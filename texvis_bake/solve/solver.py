@@ -407,7 +407,9 @@ def solve(prepared: Prepared, cfg: SolverConfig, progress=None, budget: Budget |
             textures.rebuild_leaves(h, dirl)
         stats.seconds_convolution += time.perf_counter() - t0
         if cfg.indirect == "rays":
-            normalise_now()
+            # The direct light's links are used as refined: scaling the emitters' links to their
+            # ray-traced openness made both interiors 0.5-2 % darker against Mitsuba (white
+            # room 12.8 % -> 14.7 % mean error), and one gather needs no contraction bound.
             stats.passes = 1
             break
         # The energy normalisation is done once, for the final links (earlier passes' radiosities
