@@ -145,9 +145,11 @@ def main(argv: list[str] | None = None) -> int:
                 r = result.report
                 h = r["hierarchy"]
                 conv = r["effects"]["convolution"]["links"]
+                ind = r["solve"].get("indirect", {})
+                steps = (f"{ind['rays']:,} indirect rays, {ind['bounces']} bounces" if ind.get("method") == "rays"
+                         else f"{r['solve']['iterations']} iterations")
                 print(f"baked {r['input']['file']} -> {r['output']}: {h['leaf_elements']:,} elements, "
-                      f"{h['links']['total']:,} links ({conv} convolution), {r['solve']['iterations']} "
-                      f"iterations, {r['times_s']['total']:.2f} s")
+                      f"{h['links']['total']:,} links ({conv} convolution), {steps}, {r['times_s']['total']:.2f} s")
                 for w in r.get("lightmap", {}).get("warnings", []):
                     print(f"texvis-bake: warning: {w}", file=sys.stderr)
             return 0
