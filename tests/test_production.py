@@ -63,14 +63,9 @@ def _solve(scene, **cfg):
         prepared.close()
 
 
-def test_dense_clutter_in_a_white_room_converges_and_matches_the_reference_better(monkeypatch):
-    """Links between touching clusters have point-sampled form factors that sum past 1 at some
-    receivers (here up to 4; in the bathroom up to 900, where the iteration diverged). With the
-    receiver balance the solve converges, no leaf gathers more than the bound, and the balls'
-    radiosity is closer to the Monte Carlo reference than without it (measured: mean |relative
-    error| per point 0.55 against 0.73). What is left is the known limit of cluster links (the
-    balls are clusters too small to open, lit by orientation alone): their mean is 0.75 of the
-    reference's."""
+def _clutter_with_reference():
+    """The white room with dense clutter, 400 points on its balls and the Monte Carlo
+    reference radiosity (green) there."""
     from texvis_bake.reference import ReferenceEstimator, sample_surface_points
 
     scene = _white_room(_clutter)
@@ -81,6 +76,18 @@ def test_dense_clutter_in_a_white_room_converges_and_matches_the_reference_bette
         ref = ReferenceEstimator(scene, prepared.rays).radiosity(tri, bary, samples=512, seed=4).radiosity[:, 1]
     finally:
         prepared.close()
+    return scene, tri, bary, ref
+
+
+def test_dense_clutter_in_a_white_room_converges_and_matches_the_reference_better(monkeypatch):
+    """Links between touching clusters have point-sampled form factors that sum past 1 at some
+    receivers (here up to 4; in the bathroom up to 900, where the iteration diverged). With the
+    receiver balance the solve converges, no leaf gathers more than the bound, and the balls'
+    radiosity is closer to the Monte Carlo reference than without it (measured: mean |relative
+    error| per point 0.55 against 0.73). What is left is the known limit of cluster links (the
+    balls are clusters too small to open, lit by orientation alone): their mean is 0.75 of the
+    reference's."""
+    scene, tri, bary, ref = _clutter_with_reference()
 
     def error(sol):
         ours = sol.evaluate(tri, bary)[:, 1]
@@ -103,16 +110,7 @@ def test_dense_clutter_in_a_white_room_converges_and_matches_the_reference_bette
                    "through links to clusters too small to open, pushed to the members by orientation alone; "
                    "the room around them is within 0.2 % (0.595 against 0.596)")
 def test_dense_clutter_with_ray_transport_matches_the_reference():
-    from texvis_bake.reference import ReferenceEstimator, sample_surface_points
-
-    scene = _white_room(_clutter)
-    balls = np.array([n.startswith("ball") for n in scene.object_names])[scene.tri_object]
-    tri, bary = sample_surface_points(scene, 400, seed=3, tri_mask=balls)
-    prepared = prepare(scene)
-    try:
-        ref = ReferenceEstimator(scene, prepared.rays).radiosity(tri, bary, samples=512, seed=4).radiosity[:, 1]
-    finally:
-        prepared.close()
+    scene, tri, bary, ref = _clutter_with_reference()
     ours = _solve(scene, quality="draft", indirect="rays").evaluate(tri, bary)[:, 1]
     assert 0.9 < ours.mean() / ref.mean() < 1.1, ours.mean() / ref.mean()
 

@@ -97,6 +97,23 @@ def rays_per_leaf(n_receivers: int, quality_factor: float, requested: int | None
     return side * side
 
 
+def _cosine_ray_chunks(prepared, nodes: np.ndarray, side: int, rng: np.random.Generator):
+    """Cast side^2 cosine rays from each element in ``nodes`` (jittered strata, drawn from
+    ``rng``), in chunks of about CHUNK_RAYS: yields (first index into ``nodes``, how many,
+    directions (m,3), first hits as RayScene.intersect gives them). Rays of one element are
+    consecutive."""
+    nd = prepared.hierarchy.nodes
+    n = nd.n
+    rays = prepared.rays
+    k = side * side
+    per_chunk = max(1, CHUNK_RAYS // k)
+    for c0 in range(0, len(nodes), per_chunk):
+        ids = nodes[c0:c0 + per_chunk]
+        jitter = rng.random((len(ids), k, 4))
+        o, d = hemisphere_rays(nd.verts[:n], nd.nverts[:n], nd.normal[:n], ids, side, jitter, rays.epsilon_m)
+        yield c0, len(ids), d, rays.intersect(o, d)
+
+
 def build_transport(prepared, k: int, seed: int, budget: Budget | None = None) -> RayTransport:
     """Cast ``k`` rays from every reflecting leaf element of ``prepared.hierarchy`` and record
     the leaf each one lands on."""
@@ -105,7 +122,6 @@ def build_transport(prepared, k: int, seed: int, budget: Budget | None = None) -
     nd = h.nodes
     n = nd.n
     scene = prepared.scene
-    rays = prepared.rays
     leaves = np.nonzero((nd.n_children[:n] == 0) & (nd.kind[:n] == ELEMENT))[0].astype(np.int64)
     row_of = np.full(n, -1, dtype=np.int64)
     row_of[leaves] = np.arange(len(leaves))
@@ -115,16 +131,10 @@ def build_transport(prepared, k: int, seed: int, budget: Budget | None = None) -
     tri_normal = scene.triangle_normals()
     pt = h.patches
     rng = np.random.default_rng([int(seed), 0x7A7])
-    per_chunk = max(1, CHUNK_RAYS // k)
     counts = np.zeros(len(receivers), dtype=np.int64)
     parts = []
     cast = 0
-    verts, nverts, normal = nd.verts[:n], nd.nverts[:n], nd.normal[:n]
-    for c0 in range(0, len(receivers), per_chunk):
-        rows = receivers[c0:c0 + per_chunk]
-        jitter = rng.random((len(rows), k, 4))
-        o, d = hemisphere_rays(verts, nverts, normal, leaves[rows], side, jitter, rays.epsilon_m)
-        prim, _, u, v = rays.intersect(o, d)
+    for c0, m, d, (prim, _, u, v) in _cosine_ray_chunks(prepared, leaves[receivers], side, rng):
         cast += len(prim)
         hit = np.nonzero(prim >= 0)[0]
         tri = prim[hit]
@@ -137,7 +147,7 @@ def build_transport(prepared, k: int, seed: int, budget: Budget | None = None) -
         target = row_of[node]
         keep = target >= 0
         # Rays come out grouped by receiver, in order: a count per receiver makes the offsets.
-        counts[c0:c0 + len(rows)] += np.bincount(hit[keep] // k, minlength=len(rows))
+        counts[c0:c0 + m] += np.bincount(hit[keep] // k, minlength=m)
         parts.append(target[keep].astype(np.int32))
         if budget is not None:
             budget.check("tracing indirect light")
@@ -162,7 +172,6 @@ def split_for_indirect(prepared, alpha: float, area_min_m2: float, seed: int,
     resolves the indirect light along edges and contacts. Returns counts per round."""
     h = prepared.hierarchy
     nd = h.nodes
-    rays = prepared.rays
     rng = np.random.default_rng([int(seed), 0x5B1])
     k = PROBE_SIDE * PROBE_SIDE
     n = nd.n
@@ -173,17 +182,10 @@ def split_for_indirect(prepared, alpha: float, area_min_m2: float, seed: int,
         todo = todo[nd.area[todo] >= 4.0 * area_min_m2]
         if len(todo) == 0:
             break
-        n = nd.n
         inv_mean = np.zeros(len(todo))
-        per_chunk = max(1, CHUNK_RAYS // k)
-        for c0 in range(0, len(todo), per_chunk):
-            ids = todo[c0:c0 + per_chunk]
-            jitter = rng.random((len(ids), k, 4))
-            o, d = hemisphere_rays(nd.verts[:n], nd.nverts[:n], nd.normal[:n], ids, PROBE_SIDE, jitter,
-                                   rays.epsilon_m)
-            prim, t, _, _ = rays.intersect(o, d)
+        for c0, m, _, (prim, t, _, _) in _cosine_ray_chunks(prepared, todo, PROBE_SIDE, rng):
             inv = np.where(prim >= 0, 1.0 / np.maximum(t, 1e-9), 0.0)
-            inv_mean[c0:c0 + len(ids)] = inv.reshape(len(ids), k).mean(axis=1)
+            inv_mean[c0:c0 + m] = inv.reshape(m, k).mean(axis=1)
             probed += len(prim)
         width = np.linalg.norm(nd.hi[todo] - nd.lo[todo], axis=1)
         split = todo[width * inv_mean > alpha]          # width > alpha * harmonic mean distance
