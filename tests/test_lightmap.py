@@ -295,3 +295,111 @@ def test_a_failed_bake_stops_its_background_unwrap(monkeypatch, tmp_path):
     with pytest.raises(BakeError):
         job.result()
     assert time.perf_counter() - t < 5.0
+
+
+def _card_between_two_lamps(double_sided: bool = True):
+    """A 1 m double-sided card (normal +y) with a lamp 1 m above and a 4x dimmer one 1 m below,
+    each facing it, in an open scene (no other geometry)."""
+    from texvis_bake.scene import SceneBuilder
+
+    b = SceneBuilder("<card between two lamps>")
+    white = b.material("white", (0.5,) * 3)
+    up, down = b.material("up", (0.0,) * 3, (40.0,) * 3), b.material("down", (0.0,) * 3, (10.0,) * 3)
+    q = np.array([(-0.5, 0, -0.5), (-0.5, 0, 0.5), (0.5, 0, 0.5), (0.5, 0, -0.5)], dtype=float)
+    b.add_mesh("card", q, np.array([[0, 1, 2], [0, 2, 3]]), white, double_sided=double_sided)
+    b.add_mesh("lamp_above", q * 0.4 + (0, 1.0, 0), np.array([[0, 2, 1], [0, 3, 2]]), up, is_light=True)
+    b.add_mesh("lamp_below", q * 0.4 + (0, -1.0, 0), np.array([[0, 1, 2], [0, 2, 3]]), down, is_light=True)
+    return b.build()
+
+
+def _baked_card(scene):
+    from texvis_bake.bake.asset import build_asset
+    from texvis_bake.bake.sides import lightmap_sides
+    from texvis_bake.config import SolverConfig
+    from texvis_bake.evaluate.metrics import bilinear
+    from texvis_bake.prepare import prepare
+    from texvis_bake.solve.solver import solve
+
+    prepared = prepare(scene)
+    sol = solve(prepared, SolverConfig(quality="draft"))
+    mask = receiving_triangles(scene)
+    sides = lightmap_sides(sol, mask)
+    atlas = build_atlas(scene, 32.0, 1024, 2, tri_mask=mask, sides=sides)
+    lm = bake_lightmap(sol, atlas, mask)
+    asset = build_asset(sol, lm, 1.0)
+    card = next(m for m in asset.meshes if m.name == "card")
+    # The light each exported triangle shows at its centre, read as a renderer reads it.
+    st = card.uv1[card.triangles].mean(axis=1)
+    xy = np.column_stack([st[:, 0], 1.0 - st[:, 1]]) * np.array([atlas.width, atlas.height])
+    shown = bilinear(lm.irradiance_w_m2.astype(np.float64), xy)[:, 0]
+    v = card.positions[card.triangles]
+    facing = np.sign(np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0])[:, 1])
+    centre = np.full((1, 3), 1 / 3)
+    exact = [sol.evaluate(np.array([0]), centre, back=np.array([b]))[0, 0] / 0.5 for b in (False, True)]
+    prepared.close()
+    return sides, card, shown, facing, exact
+
+
+def test_a_card_lit_on_both_sides_shows_each_sides_light():
+    """Each side of a double-sided card gets its own texels: the exported card is single-sided,
+    each triangle twice (front and a reversed back copy), and each copy reads its side's light
+    (4x apart here), where one texel set would show one side's light on both."""
+    sides, card, shown, facing, exact = _baked_card(_card_between_two_lamps())
+    from texvis_bake.bake.sides import SIDES_BOTH
+
+    assert (sides[:2] == SIDES_BOTH).all()
+    assert not card.double_sided and len(card.triangles) == 4
+    assert sorted(facing.tolist()) == [-1, -1, 1, 1]
+    up, down = shown[facing > 0], shown[facing < 0]
+    assert exact[0] > 3.0 * exact[1] > 0
+    assert np.allclose(up, exact[0], rtol=0.1) and np.allclose(down, exact[1], rtol=0.1), (up, down, exact)
+
+
+def test_a_dark_side_reads_a_black_texel_and_costs_no_texels():
+    """Without the lamp below, the card's underside gets no light: it reads the black texel
+    (the exported back copies show 0) and has no chart of its own."""
+    from texvis_bake.bake.sides import SIDES_FRONT_ONLY
+    from texvis_bake.scene import SceneBuilder
+
+    scene = _card_between_two_lamps()
+    b = SceneBuilder("<card under one lamp>")
+    white = b.material("white", (0.5,) * 3)
+    up = b.material("up", (0.0,) * 3, (40.0,) * 3)
+    for o, name in enumerate(scene.object_names[:2]):
+        ids = np.nonzero(scene.tri_object == o)[0]
+        b.add_mesh(name, scene.positions, scene.triangles[ids], white if o == 0 else up,
+                   double_sided=o == 0, is_light=o == 1)
+    sides, card, shown, facing, exact = _baked_card(b.build())
+    assert (sides[:2] == SIDES_FRONT_ONLY).all()
+    assert not card.double_sided and len(card.triangles) == 4
+    assert np.allclose(shown[facing > 0], exact[0], rtol=0.1)
+    assert np.all(shown[facing < 0] == 0.0)
+
+
+def test_single_sided_surfaces_keep_one_texel_set():
+    sides, card, shown, facing, exact = _baked_card(_card_between_two_lamps(double_sided=False))
+    assert (sides == 0).all() and len(card.triangles) == 2 and not card.double_sided
+    assert np.allclose(shown, exact[0], rtol=0.1)
+
+
+@pytest.mark.parametrize("suffix", [".usda", ".glb"])
+def test_two_sided_light_survives_the_file_and_the_preview(tmp_path, suffix):
+    """Written to USD or glTF and read back as the preview reads it, the card keeps both copies
+    (single-sided) and each reads its own side's light."""
+    from texvis_bake.config import BakeJob, SolverConfig
+    from texvis_bake.evaluate.metrics import bilinear
+    from texvis_bake.pipeline import run_bake
+    from texvis_bake.preview.load import load_preview
+
+    out = tmp_path / f"card{suffix}"
+    result = run_bake(BakeJob(scene="<card>", output=str(out), solver=SolverConfig(quality="draft")),
+                      scene=_card_between_two_lamps())
+    assert result.report["lightmap"]["two_sided"]["both_sides_lit"]["triangles"] == 2
+    pv = load_preview(out)
+    card = pv.tri_material == pv.tri_material[0]
+    v = pv.positions.reshape(-1, 3, 3)
+    up = np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0])[:, 1]
+    uv = pv.uv1.reshape(-1, 3, 2).mean(axis=1) * np.array(pv.lightmap.shape[1::-1])
+    shown = bilinear(pv.lightmap.astype(np.float64), uv)[:, 0]
+    assert card.sum() == 4 and not pv.tri_double_sided[card].any()
+    assert shown[card & (up > 0)].min() > 3.0 * shown[card & (up < 0)].max() > 0

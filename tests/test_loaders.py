@@ -131,3 +131,26 @@ def test_cli_bad_file_exit_code_2_one_line(tmp_path, suffix):
     assert len(lines) == 1 and lines[0].startswith("texvis-bake: error:") and str(bad) in lines[0]
     assert "Traceback" not in proc.stderr
     assert not out.exists()
+
+
+def test_a_reversed_pair_of_single_sided_triangles_is_one_double_sided_sheet():
+    """Modellers (and lightmapped assets with two-sided light) draw a thin two-sided sheet as a
+    triangle and its reversed copy. Merged, it is one double-sided triangle (both sides lit, no
+    light absorbed twice); an exact repeat is dropped; ``coincident = "keep"`` keeps all."""
+    from texvis_bake.scene import SceneBuilder
+
+    def build(coincident):
+        b = SceneBuilder("<sheets>")
+        m = b.material("grey", (0.5,) * 3)
+        q = np.array([(0, 0, 0), (1, 0, 0), (0, 1, 0)], dtype=float)
+        b.add_mesh("sheet", q, np.array([[0, 1, 2], [0, 2, 1]]), m)             # reversed pair
+        b.add_mesh("twice", q + (0, 0, 1), np.array([[0, 1, 2], [1, 2, 0]]), m)  # same winding
+        return b.build(coincident)
+
+    merged = build("merge")
+    assert merged.n_triangles == 2
+    assert merged.tri_double_sided.tolist() == [True, False]
+    assert any("merged into double-sided" in n for n in merged.notes)
+    assert any("duplicate triangle(s) removed" in n for n in merged.notes)
+    kept = build("keep")
+    assert kept.n_triangles == 4 and not kept.tri_double_sided.any()

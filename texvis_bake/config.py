@@ -49,6 +49,11 @@ class LoadOptions:
     default_reflectance: float = param(
         0.5, "", "Diffuse reflectance of surfaces with no material and no displayColor.",
         minimum=0.0, maximum=1.0)
+    coincident: str = param(
+        "merge", "", "Coincident triangles (the same three corners twice): 'merge' keeps the first "
+        "(a single-sided triangle with a reversed copy becomes one double-sided triangle, so "
+        "light is not absorbed twice); 'keep' keeps every triangle as drawn (the preview).",
+        choices=("merge", "keep"))
 
 
 QUALITY_PRESETS = {"draft": 0.0, "low": 1.0, "medium": 2.0, "high": 3.0, "ultra": 4.0}

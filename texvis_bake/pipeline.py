@@ -12,6 +12,7 @@ from pathlib import Path
 from .bake.vertex_colors import bake_vertex_colors
 from .bake.asset import build_asset
 from .bake.atlas import ChartJob, atlas_from_uvs, build_atlas
+from .bake.sides import SIDES_BACK_ONLY, SIDES_BOTH, SIDES_FRONT_ONLY, lightmap_sides
 from .bake.lightmap import auto_density, bake_lightmap, png_scale_w_m2, receiving_triangles
 from .config import BakeJob, LightmapOptions, quality_factor
 from .errors import ConfigError, WriteError
@@ -143,13 +144,27 @@ def run_bake(job: BakeJob, progress: Progress | None = None, scene=None) -> Bake
 
 
 def build_lightmap_atlas(opts: LightmapOptions, threads: int, scene, mask, density: float,
-                         charts: ChartJob | None = None):
-    """The atlas: the input's second UV set when asked (``reuse_uv``), else xatlas charts."""
+                         charts: ChartJob | None = None, sides=None):
+    """The atlas: the input's second UV set when asked (``reuse_uv``: one texel set per
+    triangle), else xatlas charts with the two-sided layout ``sides`` (:mod:`.bake.sides`)."""
     if opts.reuse_uv:
         return atlas_from_uvs(scene, density, opts.atlas_max_size, opts.padding, mask)
     return build_atlas(scene, density, opts.atlas_max_size, opts.padding, threads, mask,
                        min_texels_across=opts.min_texels_across, keep_budget=opts.texels_per_m is None,
-                       charts=charts)
+                       charts=charts, sides=sides)
+
+
+def _sides_report(scene, sides) -> dict:
+    """The report's view of the two-sided layout: triangles and area per layout."""
+    if sides is None:
+        return {"layout": "one texel set per triangle (input UV set)"}
+    area = scene.triangle_areas()
+    out = {}
+    for code, name in ((SIDES_BOTH, "both_sides_lit"), (SIDES_FRONT_ONLY, "back_dark"),
+                       (SIDES_BACK_ONLY, "front_dark")):
+        sel = sides == code
+        out[name] = {"triangles": int(sel.sum()), "area_m2": float(area[sel].sum())}
+    return out
 
 
 def _atlas_warnings(atlas) -> list[str]:
@@ -177,7 +192,8 @@ def bake_lightmap_files(opts: LightmapOptions, threads: int, solution, path: Pat
     density = opts.texels_per_m or auto_density(scene, mask, side=int(round(1024 * math.sqrt(quality_factor(quality)))))
     t = time.perf_counter()
     progress.update("lightmap atlas" + (" (input UVs)" if opts.reuse_uv else " (xatlas)"), force=True)
-    atlas = build_lightmap_atlas(opts, threads, scene, mask, density, charts)
+    sides = None if opts.reuse_uv else lightmap_sides(solution, mask)
+    atlas = build_lightmap_atlas(opts, threads, scene, mask, density, charts, sides)
     times["atlas"] = time.perf_counter() - t
     if budget is not None:
         budget.check("packing the lightmap atlas")
@@ -199,6 +215,7 @@ def bake_lightmap_files(opts: LightmapOptions, threads: int, solution, path: Pat
             "filled_fraction": float(lm.filled.mean()),
             "covered_texels": int(lm.covered.sum()), "charts_cached": atlas.charts_cached,
             "charts_computed": atlas.charts_computed, "png_scale_w_m2": scale,
-            "charts": atlas.charts, "warnings": _atlas_warnings(atlas),
+            "charts": atlas.charts, "two_sided": _sides_report(scene, sides),
+            "warnings": _atlas_warnings(atlas),
             "layout": "input UV set 1" if opts.reuse_uv else "xatlas",
             "holds": "irradiance W/m^2 (light the renderer multiplies by albedo; emission not included)"}, lm

@@ -165,20 +165,21 @@ class Scene:
         return bool(emitting or (len(self.directional) and np.any(self.directional.irradiance_w_m2 > 0)))
 
 
-def _coincident_duplicates(v: np.ndarray, keep: np.ndarray) -> np.ndarray:
-    """(t,) bool: triangles whose three corners (in any order) repeat an earlier kept triangle's,
-    to 1e-9 of the scene's size."""
+def _coincident_duplicates(v: np.ndarray, keep: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(t,) bool triangles whose three corners (in any order) repeat an earlier kept triangle's,
+    to 1e-9 of the scene's size, and (t,) int64 that first triangle for each (else -1)."""
     if len(v) < 2:
-        return np.zeros(len(v), bool)
+        return np.zeros(len(v), bool), np.full(len(v), -1, dtype=np.int64)
     scale = max(float(np.abs(v).max()), 1e-30) * 1e-9
     q = np.ascontiguousarray(np.round(v / scale).astype(np.int64))        # (t,3,3)
     # Sort each triangle's corners (as xyz records) so windings and rotations compare equal.
     corners = np.sort(q.view([("x", np.int64), ("y", np.int64), ("z", np.int64)]).reshape(len(v), 3), axis=1)
     key = corners.view(np.int64).reshape(len(v), 9)
-    _, first = np.unique(key, axis=0, return_index=True)
-    dup = np.ones(len(v), bool)
-    dup[first] = False
-    return dup & keep
+    # (Triangles of one group have the same area, so all of them are kept or none.)
+    _, first, inv = np.unique(key, axis=0, return_index=True, return_inverse=True)
+    of = first[inv.reshape(-1)].astype(np.int64)
+    dup = keep & (of != np.arange(len(v)))
+    return dup, np.where(dup, of, -1)
 
 
 class SceneBuilder:
@@ -302,7 +303,8 @@ class SceneBuilder:
         dl.irradiance_w_m2 = np.vstack([dl.irradiance_w_m2, e])
         dl.half_angle_rad = np.append(dl.half_angle_rad, float(half_angle_rad))
 
-    def build(self) -> Scene:
+    def build(self, coincident: str = "merge") -> Scene:
+        """The validated scene; ``coincident`` ("merge" or "keep"): see ``LoadOptions``."""
         cat = lambda parts, shape, dtype: (np.concatenate(parts).astype(dtype, copy=False)  # noqa: E731
                                            if parts else np.zeros(shape, dtype=dtype))
         positions = cat(self._positions, (0, 3), np.float64)
@@ -324,13 +326,23 @@ class SceneBuilder:
             keep = area2 > 1e-12 * edge2
             keep &= area2 > 0
             removed = int((~keep).sum())
-            dup = _coincident_duplicates(v, keep)
+            dup, of = _coincident_duplicates(v, keep) if coincident == "merge" else (np.zeros(len(v), bool), None)
             if dup.any():
-                # Coincident faces (the same triangle twice, either winding) would both absorb the
-                # light that reaches one surface: the first one is kept.
+                # Coincident faces (the same triangle twice) would both absorb the light that
+                # reaches one surface: the first is kept. A single-sided triangle with a reversed
+                # copy is a two-sided sheet: the first becomes double-sided (one material).
+                first = of[dup]
+                reversed_ = np.einsum("ij,ij->i", cross[dup], cross[first]) < 0
+                sheet = reversed_ & ~tri_double[dup] & ~tri_double[first]
+                if sheet.any():
+                    tri_double = tri_double.copy()
+                    tri_double[first[sheet]] = True
+                    self.notes.append(f"<scene>: {int(sheet.sum())} reversed pair(s) of coincident single-sided "
+                                      "triangles merged into double-sided triangles")
                 keep &= ~dup
-                self.notes.append(f"<scene>: {int(dup.sum())} coincident duplicate triangle(s) removed "
-                                  "(the first of each set is kept)")
+                if (~sheet).any():
+                    self.notes.append(f"<scene>: {int((~sheet).sum())} coincident duplicate triangle(s) removed "
+                                      "(the first of each set is kept)")
             if not keep.all():
                 triangles, tri_object, tri_material = triangles[keep], tri_object[keep], tri_material[keep]
                 tri_face, tri_double = tri_face[keep], tri_double[keep]

@@ -3,7 +3,9 @@
 The output geometry is the input's triangles (not the solver's elements: the lightmap carries the
 detail), one mesh per scene object, with vertices split where either UV set has a seam so each
 vertex has one position, one normal, one ``uv0`` (the input's texture coordinates) and one
-``uv1`` (the lightmap). Materials keep the input's diffuse colour (constant or texture x factor)
+``uv1`` (the lightmap). An object whose double-sided triangles have a different light on each
+side (:mod:`.sides`) is written single-sided, each such triangle twice (its back as a reversed
+copy reading the back's texels). Materials keep the input's diffuse colour (constant or texture x factor)
 and emission; the lightmap images are the irradiance the renderer multiplies by the albedo and,
 for viewers without lightmap support, the radiosity itself (light baked into the colour).
 """
@@ -14,7 +16,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .lightmap import Lightmap, dilate
+from .lightmap import Lightmap, black_texels, dilate
+from .sides import SIDES_SHARED
 
 
 @dataclass
@@ -60,10 +63,11 @@ class LightmappedAsset:
     cameras: list = field(default_factory=list)
 
 
-def _split_vertices(tri_vertex: np.ndarray, uv0: np.ndarray | None, uv1: np.ndarray):
-    """Unique (vertex, uv0, uv1) per triangle corner -> (first corner of each new vertex (k,),
-    new index of every corner (f*3,))."""
-    cols = [tri_vertex.reshape(-1, 1).astype(np.int64),
+def _split_vertices(tri_vertex: np.ndarray, uv0: np.ndarray | None, uv1: np.ndarray, side: np.ndarray):
+    """Unique (vertex, side, uv0, uv1) per triangle corner -> (first corner of each new vertex
+    (k,), new index of every corner (f*3,)). ``side`` (f,) int: a back copy's vertices are its
+    own (their normals point the other way)."""
+    cols = [tri_vertex.reshape(-1, 1).astype(np.int64), np.repeat(side.astype(np.int64), 3)[:, None],
             np.ascontiguousarray(uv1.reshape(-1, 2), dtype=np.float64).view(np.int64)]
     if uv0 is not None:
         cols.append(np.ascontiguousarray(np.nan_to_num(uv0.reshape(-1, 2)), dtype=np.float64).view(np.int64))
@@ -90,8 +94,13 @@ def radiosity_image(scene, lm: Lightmap) -> np.ndarray:
     cov = lm.covered
     f = lm.face[cov].astype(np.int64)
     img[cov] = (scene.tri_reflectance()[f] * lm.irradiance_w_m2[cov] + scene.tri_exitance()[f]).astype(np.float32)
-    out, _ = dilate(img, cov, lm.atlas.padding + 1)
+    known = cov | (lm.filled & (lm.irradiance_w_m2.max(axis=-1) == 0) & _black(lm))
+    out, _ = dilate(img, known, lm.atlas.padding + 1)
     return out
+
+
+def _black(lm: Lightmap) -> np.ndarray:
+    return black_texels(lm.atlas) if lm.atlas.black_uv is not None else np.zeros(lm.covered.shape, bool)
 
 
 def build_asset(solution, lm: Lightmap, png_scale_w_m2: float, *, with_radiosity: bool = False) -> LightmappedAsset:
@@ -99,7 +108,10 @@ def build_asset(solution, lm: Lightmap, png_scale_w_m2: float, *, with_radiosity
     receiving triangle; the others get lightmap coordinate 0); ``with_radiosity`` adds the
     radiosity image (needed by unlit glTF only)."""
     scene = solution.prepared.scene
-    st1 = lm.atlas.uv * np.array([1.0, -1.0]) + np.array([0.0, 1.0])     # image v-down -> st
+    atlas = lm.atlas
+    to_st = np.array([1.0, -1.0]), np.array([0.0, 1.0])                # image v-down -> st
+    st1 = atlas.render_uv(False) * to_st[0] + to_st[1]
+    st1_back = atlas.render_uv(True) * to_st[0] + to_st[1]
     meshes = []
     for o, name in enumerate(scene.object_names):
         ids = np.nonzero(scene.tri_object == o)[0]
@@ -109,16 +121,30 @@ def build_asset(solution, lm: Lightmap, png_scale_w_m2: float, *, with_radiosity
         uv0 = None if scene.corner_uv0 is None else scene.corner_uv0[ids]
         if uv0 is not None and np.all(np.isnan(uv0)):
             uv0 = None
-        first, inv = _split_vertices(tv, uv0, st1[ids])
+        uv1 = st1[ids]
+        double = scene.tri_double_sided[ids]
+        side = np.zeros(len(ids), dtype=np.int8)
+        # Sides with their own light: each side of a double-sided triangle becomes a
+        # single-sided triangle of its own (reversed corners), reading its own lightmap texels.
+        split = atlas.sides is not None and bool(np.any(atlas.sides[ids] != SIDES_SHARED))
+        if split:
+            d = ids[double]
+            tv = np.concatenate([tv, scene.triangles[d][:, ::-1]])
+            uv1 = np.concatenate([uv1, st1_back[d][:, ::-1]])
+            if uv0 is not None:
+                uv0 = np.concatenate([uv0, scene.corner_uv0[d][:, ::-1]])
+            side = np.concatenate([side, np.ones(len(d), dtype=np.int8)])
+            ids = np.concatenate([ids, d])
+        first, inv = _split_vertices(tv, uv0, uv1, side)
         corner_vertex = tv.reshape(-1)[first]
         tris = inv.reshape(-1, 3).astype(np.int64)
         pos = scene.positions[corner_vertex]
         meshes.append(AssetMesh(
             name=name, positions=pos, normals=_vertex_normals(pos, tris),
             uv0=None if uv0 is None else np.nan_to_num(uv0.reshape(-1, 2)[first]),
-            uv1=st1[ids].reshape(-1, 2)[first], triangles=tris,
+            uv1=uv1.reshape(-1, 2)[first], triangles=tris,
             tri_material=scene.tri_material[ids].astype(np.int32),
-            double_sided=bool(scene.tri_double_sided[ids].any())))
+            double_sided=bool(double.any()) and not split))
     return LightmappedAsset(
         source=scene.source, meshes=meshes, material_names=list(scene.material_names),
         albedo=scene.material_reflectance.copy(), albedo_factor=scene.material_albedo_factor.copy(),

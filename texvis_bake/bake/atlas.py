@@ -32,6 +32,7 @@ import numpy as np
 
 from ..cache import cache_root
 from ..errors import BakeError
+from .sides import SIDES_BACK_ONLY, SIDES_BOTH, SIDES_FRONT_ONLY
 from .xatlas_jobs import XatlasWorkers, object_charts  # noqa: F401  (object_charts: re-exported)
 
 CHARTS_VERSION = 3           # bump when the chart computation changes (invalidates the cache)
@@ -51,10 +52,33 @@ class Atlas:
     charts_cached: int = 0
     charts_computed: int = 0
     charts: dict = field(default_factory=dict)
+    # Two-sided layout (:mod:`.sides`): ``sides`` (t,) int8 ``SIDES_*`` per triangle (None: every
+    # triangle shares one texel set); ``uv_second`` (t,3,2) the second chart of ``SIDES_BOTH``
+    # triangles (the back side; zeros elsewhere); ``black_uv`` (2,) the centre of a black
+    # 2x2-texel chart that dark sides read.
+    sides: np.ndarray | None = None
+    uv_second: np.ndarray | None = None
+    black_uv: np.ndarray | None = None
 
     def uv_texels(self) -> np.ndarray:
         """(t,3,2) corners in texel units (x right, y down)."""
         return self.uv * np.array([self.width, self.height], dtype=np.float64)
+
+    def render_uv(self, back: bool) -> np.ndarray:
+        """(t,3,2) the lightmap coordinates a renderer reads on each triangle's front (or, with
+        ``back``, its back): the first chart, the second chart or the black texel."""
+        if self.sides is None:
+            return self.uv
+        uv = self.uv.copy()
+        if back:
+            both = self.sides == SIDES_BOTH
+            uv[both] = self.uv_second[both]
+            dark = self.sides == SIDES_FRONT_ONLY
+        else:
+            dark = self.sides == SIDES_BACK_ONLY
+        if self.black_uv is not None:
+            uv[dark] = self.black_uv
+        return uv
 
 
 def cache_dir() -> Path:
@@ -209,12 +233,15 @@ def object_densities(area: np.ndarray, width: np.ndarray, density: float, min_ac
 
 def build_atlas(scene, texels_per_m: float, max_size: int = 4096, padding: int = 2,
                 threads: int = 0, tri_mask: np.ndarray | None = None, min_texels_across: float = 0.0,
-                keep_budget: bool = False, charts: ChartJob | None = None) -> Atlas:
+                keep_budget: bool = False, charts: ChartJob | None = None,
+                sides: np.ndarray | None = None) -> Atlas:
     """Charts for every object (cached), packed into one atlas of at most ``max_size`` texels a
     side at ``texels_per_m`` (lowered when needed). ``tri_mask`` (t,) bool limits which
     triangles get texels (others get UV 0). Objects narrower than ``min_texels_across`` texels
     get a higher density (see :func:`object_densities`; ``keep_budget`` for an automatic
-    density). ``charts``: a :class:`ChartJob` started earlier (else one is run now)."""
+    density). ``charts``: a :class:`ChartJob` started earlier (else one is run now).
+    ``sides`` (t,) int8 (:mod:`.sides`): ``SIDES_BOTH`` triangles get a second copy of their
+    charts, and a black texel is packed when a side is dark."""
     job = charts or ChartJob(scene, threads)
     tri_ids, charts_m, hits, misses = job.result()
     workers = job.workers
@@ -228,14 +255,21 @@ def build_atlas(scene, texels_per_m: float, max_size: int = 4096, padding: int =
     if not parts:
         return Atlas(uv, 1, 1, texels_per_m, padding, hits, misses)
     area, width = object_shapes(scene, [ids for ids, _ in parts])
-    side, base, reached = object_densities(area, width, texels_per_m, min_texels_across, keep_budget)
+    # The second charts (back sides lit too) count as area of their object.
+    second = [np.zeros(len(ids), bool) if sides is None else sides[ids] == SIDES_BOTH for ids, _ in parts]
+    tri_area = scene.triangle_areas()
+    area_packed = area + np.array([float(tri_area[ids[s]].sum()) for s, (ids, _) in zip(second, parts)])
+    side, base, reached = object_densities(area_packed, width, texels_per_m, min_texels_across, keep_budget)
     # Charts in meters scaled by the object's density over the base density.
     scaled = [(c * (side[k] / base)).astype(np.float32) for k, (_, c) in enumerate(parts)]
+    scaled += [scaled[k][s] for k, s in enumerate(second) if s.any()]
+    black = sides is not None and bool(np.isin(sides, (SIDES_FRONT_ONLY, SIDES_BACK_ONLY)).any())
     chart_area = sum(_uv_area(c) for c in scaled)
     # Charts fill about half of a packed atlas: start at a density that can fit.
     density = min(base, math.sqrt(0.5 * max_size ** 2 / max(chart_area, 1e-12)))
     for _ in range(12):
-        w, h, count, puv = workers.pack(scaled, density, padding)
+        extra = [_black_chart(density)] if black else []
+        w, h, count, puv = workers.pack(scaled + extra, density, padding)
         # xatlas grows one atlas as needed (a fixed ``resolution`` would force that size).
         if count == 1 and w <= max_size and h <= max_size:
             break
@@ -244,11 +278,28 @@ def build_atlas(scene, texels_per_m: float, max_size: int = 4096, padding: int =
         raise BakeError(f"the charts do not fit one {max_size}^2 atlas")
     for (ids, _), p in zip(parts, puv):
         uv[ids] = p
+    uv_second = black_uv = None
+    if sides is not None:
+        uv_second = np.zeros_like(uv)
+        more = iter(puv[len(parts):])
+        for (ids, _), s in zip(parts, second):
+            if s.any():
+                uv_second[ids[s]] = next(more)
+        if black:
+            black_uv = puv[-1].reshape(-1, 2).mean(axis=0)
     across = width * side * (density / base)
     stats = _density_report(scene, objects, area, across, side > base * (1 + 1e-9), min_texels_across,
                             reached * density / base)
     stats["xatlas_retries"] = workers.retries
-    return Atlas(uv, w, h, density, padding, hits, misses, stats)
+    return Atlas(uv, w, h, density, padding, hits, misses, stats,
+                 sides=None if sides is None else sides.astype(np.int8), uv_second=uv_second, black_uv=black_uv)
+
+
+def _black_chart(texels_per_m: float) -> np.ndarray:
+    """(2,3,2) float32: a square two texels a side (meters at ``texels_per_m``), the chart of
+    the black texel that dark sides read (its centre is the corner of four black texels)."""
+    a = 2.0 / texels_per_m
+    return np.array([[[0, 0], [a, 0], [a, a]], [[0, 0], [a, a], [0, a]]], dtype=np.float32)
 
 
 UNDER_SAMPLED_LISTED = 10

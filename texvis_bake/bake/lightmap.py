@@ -21,12 +21,13 @@ import numpy as np
 from numba import njit
 
 from .atlas import Atlas
+from .sides import SIDES_BOTH, shows_back
 
 
 @dataclass
 class Lightmap:
     """``irradiance_w_m2`` (h,w,3) float32; ``covered`` (h,w) bool texels with a surface point;
-    ``filled`` (h,w) bool covered or filled from neighbours; ``face`` (h,w) int32 scene triangle
+    ``filled`` (h,w) bool covered, black (a dark side's texel) or filled from neighbours; ``face`` (h,w) int32 scene triangle
     of covered texels (else -1); ``bary`` (h,w,3) float32 barycentrics."""
     irradiance_w_m2: np.ndarray
     covered: np.ndarray
@@ -34,6 +35,7 @@ class Lightmap:
     face: np.ndarray
     bary: np.ndarray
     atlas: Atlas
+    back: np.ndarray | None = None      # (h,w) bool covered texels that show the back patch
 
 
 @njit(cache=True)
@@ -130,25 +132,50 @@ def dilate(image: np.ndarray, filled: np.ndarray, rings: int) -> tuple[np.ndarra
 
 
 def bake_lightmap(solution, atlas: Atlas, tri_mask: np.ndarray | None = None) -> Lightmap:
-    """Evaluate the solution at every covered texel of ``atlas`` and fill the padding."""
+    """Evaluate the solution at every covered texel of ``atlas`` and fill the padding. With a
+    two-sided layout (``atlas.sides``) the second charts show the back patches and the black
+    chart's texels hold zero."""
     scene = solution.prepared.scene
     t = scene.n_triangles
     ids = np.arange(t) if tri_mask is None else np.nonzero(tri_mask)[0]
     uv_px = atlas.uv_texels()[ids]
+    second = np.zeros(0, dtype=np.int64)
+    if atlas.sides is not None:
+        second = np.nonzero(atlas.sides == SIDES_BOTH)[0]
+        scale = np.array([atlas.width, atlas.height], dtype=np.float64)
+        uv_px = np.concatenate([uv_px, atlas.uv_second[second] * scale])
+        ids = np.concatenate([ids, t + second])        # ids >= t: a second chart (the back)
     # Reach: a texel's half diagonal, so every texel a triangle overlaps takes a point of it.
     face, bary = rasterize(np.ascontiguousarray(uv_px), ids.astype(np.int64), atlas.width, atlas.height,
                            0.7072)
     covered = face >= 0
-    fid = face[covered].astype(np.int64)
+    code = face[covered].astype(np.int64)
+    fid = code % t if t else code
     bc = bary[covered].astype(np.float64)
-    b = solution.evaluate(fid, bc, back=solution.hierarchy.patches.shown_back(fid))
+    back = shows_back(solution, fid, atlas.sides)
+    back[code >= t] = True
+    b = solution.evaluate(fid, bc, back=back)
     rho = scene.tri_reflectance()[fid]
     m = scene.tri_exitance()[fid]
     irr = np.where(rho > 0, (b - m) / np.where(rho > 0, rho, 1.0), 0.0)
     img = np.zeros((atlas.height, atlas.width, 3), dtype=np.float32)
     img[covered] = np.maximum(irr, 0.0)
-    img, filled = dilate(img, covered, atlas.padding + 1)
-    return Lightmap(img, covered, filled, face, bary, atlas)
+    face[covered] = fid
+    back_img = np.zeros(face.shape, dtype=bool)
+    back_img[covered] = back
+    known = covered.copy()
+    if atlas.black_uv is not None:
+        known |= black_texels(atlas)
+    img, filled = dilate(img, known, atlas.padding + 1)
+    return Lightmap(img, covered, filled, face, bary, atlas, back_img)
+
+
+def black_texels(atlas: Atlas) -> np.ndarray:
+    """(h,w) bool: the texels a bilinear read at ``atlas.black_uv`` touches (they hold 0)."""
+    cx, cy = atlas.black_uv[0] * atlas.width, atlas.black_uv[1] * atlas.height
+    x = np.arange(atlas.width) + 0.5
+    y = np.arange(atlas.height) + 0.5
+    return (np.abs(y - cy)[:, None] <= 1.0) & (np.abs(x - cx)[None, :] <= 1.0)
 
 
 def receiving_triangles(scene) -> np.ndarray:

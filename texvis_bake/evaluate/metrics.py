@@ -32,8 +32,10 @@ def bilinear(image: np.ndarray, xy: np.ndarray) -> np.ndarray:
 
 
 def lightmap_radiosity(scene, lightmap, tri: np.ndarray, bary: np.ndarray) -> np.ndarray:
-    """(k,3) radiosity W/m^2 read from ``lightmap`` at points (tri, bary)."""
-    uv = np.einsum("ij,ijk->ik", bary, lightmap.atlas.uv_texels()[tri])
+    """(k,3) radiosity W/m^2 read from ``lightmap`` at points (tri, bary) on the front side."""
+    atlas = lightmap.atlas
+    corners = atlas.render_uv(False)[tri] * np.array([atlas.width, atlas.height], dtype=np.float64)
+    uv = np.einsum("ij,ijk->ik", bary, corners)
     e = bilinear(lightmap.irradiance_w_m2.astype(np.float64), uv)
     return scene.tri_reflectance()[tri] * e + scene.tri_exitance()[tri]
 

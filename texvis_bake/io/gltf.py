@@ -257,7 +257,7 @@ class _GltfReader:
                         raise ReadError(self.path, "node hierarchy has a cycle", self._node_name(ni))
                     stack.append((int(c), world, chain + (int(c),)))
             self._add_point_lights()
-            scene = self.builder.build()
+            scene = self.builder.build(self.options.coincident)
         finally:
             if self._tmpdir is not None:
                 self._tmpdir.cleanup()

@@ -121,11 +121,17 @@ def write_gltf(path: Path, asset, *, lightmap_png: Path, overwrite: bool = False
     tex_names = texture_file_names(asset)
     tex_index: dict[str, int] = {}
     emissive_used = False
-    double = np.zeros(len(asset.material_names), bool)
-    for md in asset.meshes:
-        double[np.unique(md.tri_material)] |= md.double_sided
-    for m, name in enumerate(asset.material_names):
-        mat = pygltflib.Material(name=name, doubleSided=bool(double[m]))
+    # doubleSided is a glTF material's: a material used by double-sided meshes and by meshes
+    # written single-sided (both sides with their own light, see bake.sides) gets two.
+    variants = sorted({(int(k), bool(md.double_sided)) for md in asset.meshes for k in np.unique(md.tri_material)})
+    used = {m for m, _ in variants}
+    variants = sorted(variants + [(m, False) for m in range(len(asset.material_names)) if m not in used])
+    both = {m for m, d in variants if (m, not d) in variants}
+    material_of = {}
+    for m, two in variants:
+        name = asset.material_names[m] + ("_one_sided" if m in both and not two else "")
+        material_of[(m, two)] = len(gltf.materials)
+        mat = pygltflib.Material(name=name, doubleSided=two)
         pbr = pygltflib.PbrMetallicRoughness(metallicFactor=0.0, roughnessFactor=1.0)
         mat.extras = {"texvis:exitance_W_m2": [float(x) for x in asset.exitance_w_m2[m]]}
         if unlit:
@@ -168,7 +174,8 @@ def write_gltf(path: Path, asset, *, lightmap_png: Path, overwrite: bool = False
         prims = []
         for k in np.unique(md.tri_material):
             idx = md.triangles[md.tri_material == k].reshape(-1).astype(np.uint32)
-            prims.append(pygltflib.Primitive(attributes=attrs, material=int(k), mode=pygltflib.TRIANGLES,
+            prims.append(pygltflib.Primitive(attributes=attrs, material=material_of[(int(k), bool(md.double_sided))],
+                                             mode=pygltflib.TRIANGLES,
                                              indices=buf.accessor(idx, "SCALAR", pygltflib.ELEMENT_ARRAY_BUFFER)))
         gltf.meshes.append(pygltflib.Mesh(name=md.name, primitives=prims))
         gltf.nodes.append(pygltflib.Node(name=md.name, mesh=len(gltf.meshes) - 1))

@@ -185,7 +185,7 @@ def read_obj(path: Path, options: LoadOptions) -> Scene:
         emissive = bool(np.any(b.material_exitance_of(mat_of_face) > 0))
         b.add_mesh(name, positions[used], local.reshape(-1, 3), mat_of_face[face],
                    source_faces=face, double_sided=double, is_light=emissive, uv0=uv0)
-    return b.build()
+    return b.build(options.coincident)
 
 
 register((".obj",), "OBJ", reader=read_obj)

@@ -90,7 +90,7 @@ class _UsdReader:
         if self._subdiv_meshes:
             self.builder.note("<stage>", f"{self._subdiv_meshes} subdivision-surface mesh(es) baked "
                               "as their control cage")
-        scene = self.builder.build()
+        scene = self.builder.build(self.options.coincident)
         if scene.n_triangles == 0 and len(scene.directional) == 0:
             raise ReadError(self.path, "the stage holds no geometry to bake")
         return scene

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..config import LoadOptions
 from ..errors import ReadError
 from ..io import read_scene
 from ..io.images import read_image
@@ -109,7 +110,8 @@ def _gltf_lightmap(path: Path, n_materials: int):
 
 def load_preview(path: str | Path) -> PreviewScene:
     path = Path(path)
-    scene = read_scene(path)
+    # As drawn: a lightmap's two-sided sheets are reversed pairs of single-sided triangles.
+    scene = read_scene(path, LoadOptions(coincident="keep"))
     m = len(scene.material_names)
     if path.suffix.lower() in (".gltf", ".glb"):
         lightmap, unlit, white = _gltf_lightmap(path, m)
