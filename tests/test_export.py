@@ -191,3 +191,31 @@ def test_obj_texture_coordinates_and_map_kd_reach_the_gltf(tmp_path):
     assert floor.sum() == 2
     np.testing.assert_allclose(b.corner_uv0[ib][floor], a.corner_uv0[ia][floor], atol=1e-6)
     assert [t.data for t in b.material_albedo_texture if t] == [(tmp_path / "wood.png").read_bytes()]
+
+
+def test_preview_keeps_a_panel_a_tenth_of_a_millimetre_in_front_of_a_far_wall():
+    """A panel 0.1 mm in front of a wall 8 m away, seen by a camera with a 1 cm near plane
+    (what converted interiors have): the panel hides the wall everywhere. The projective depth
+    of a 24-bit buffer resolves about 0.4 mm there, so the two fought."""
+    from texvis_bake.preview.camera import View, look_at
+    from texvis_bake.preview.load import PreviewScene
+    from texvis_bake.preview.render import render
+
+    def quad(z, half):
+        c = np.array([(-half, -half, z), (half, -half, z), (half, half, z), (-half, -half, z), (half, half, z),
+                      (-half, half, z)], dtype=np.float32)
+        return c
+
+    positions = np.concatenate([quad(-8.0, 4.0), quad(-8.0 + 1e-4, 2.0)])
+    # Lightmap: left texel 0.2 (the wall), right texel 1.0 (the panel).
+    uv1 = np.concatenate([np.full((6, 2), (0.25, 0.5)), np.full((6, 2), (0.75, 0.5))]).astype(np.float32)
+    lm = np.zeros((1, 2, 3), np.float32)
+    lm[0, 0], lm[0, 1] = 0.2, 1.0
+    scene = PreviewScene(positions, np.zeros((12, 2), np.float32), uv1, np.zeros(4, np.int32),
+                         np.ones((1, 3), np.float32), [None], np.zeros((1, 3), np.float32), np.zeros(1, bool),
+                         lm, 1.0, np.zeros(4, bool))
+    view = View(look_at(np.zeros(3), np.array([0.0, 0.0, -1.0])), np.radians(30.0), 0.01, 100.0, "test")
+    img = render(scene, view, (64, 64))
+    # The panel spans +-2 m at 8 m: tan(7.1 deg) of the 15 deg half-field, the middle 30 pixels.
+    centre = img[20:44, 20:44, 0]
+    assert np.allclose(centre, 1.0, atol=1e-4), (centre.min(), np.mean(centre < 0.99))

@@ -36,6 +36,7 @@ _LLVM_PATHS = ("/usr/lib/x86_64-linux-gnu/libLLVM.so.19.1", "/usr/lib/aarch64-li
 _MAX_CULLED = 8
 # Blocks darker than this fraction of display white in the reference are not compared.
 LIT_FRACTION = 0.02
+PREVIEW_SUPERSAMPLE = 4     # samples per pixel side of the preview (Mitsuba's film: a box filter)
 
 
 def available() -> str | None:
@@ -172,7 +173,8 @@ def compare(scene_path: str | Path, baked_path: str | Path, out_dir: str | Path,
     out.mkdir(parents=True, exist_ok=True)
     asset = load_preview(baked_path)
     view = choose_view(asset, camera)
-    ours = render(asset, view, size)
+    # Mitsuba integrates each pixel over its box: so does the preview, with 4 x 4 samples.
+    ours = render(asset, view, size, supersample=PREVIEW_SUPERSAMPLE)
     scene = read_scene(scene_path)
     white = asset.display_white_w_m2
     t0 = time.perf_counter()

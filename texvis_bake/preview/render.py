@@ -1,8 +1,10 @@
 """Draw a :class:`PreviewScene`: ``albedo x lightmap + emission`` (display units) x 2^EV, sRGB.
 
 One draw call per material and sidedness; 2 x 2 supersampling (averaged here) smooths edges so
-golden images are stable. Single-sided surfaces are culled from behind (so a camera outside a
-room sees in through its walls, as in a renderer); double-sided ones are drawn from both sides.
+golden images are stable. Depth is logarithmic in the distance (written per fragment), so
+coplanar layers far from a camera with a 1 cm near plane do not fight. Single-sided surfaces
+are culled from behind (so a camera outside a room sees in through its walls, as in a
+renderer); double-sided ones are drawn from both sides.
 """
 from __future__ import annotations
 
@@ -23,10 +25,12 @@ in vec2 uv0;
 in vec2 uv1;
 out vec2 v_uv0;
 out vec2 v_uv1;
+out float v_w;
 void main() {
     v_uv0 = uv0;
     v_uv1 = uv1;
     gl_Position = clip_from_world * vec4(position, 1.0);
+    v_w = 1.0 + gl_Position.w;
 }
 """
 
@@ -39,10 +43,15 @@ uniform vec3 emission;
 uniform bool has_texture;
 uniform bool unlit;
 uniform float gain;
+uniform float depth_scale;
 in vec2 v_uv0;
 in vec2 v_uv1;
+in float v_w;
 out vec4 colour;
 void main() {
+    // Logarithmic depth: the projection's depth has too little precision far from a camera
+    // with a near plane of 1 cm, so surfaces a fraction of a millimetre apart fight.
+    gl_FragDepth = log2(v_w) * depth_scale;
     vec3 light = texture(lightmap, v_uv1).rgb;
     vec3 c;
     if (unlit) {
@@ -71,12 +80,14 @@ def _texture(ctx, image: np.ndarray, repeat: bool):
     return tex
 
 
-def render(scene: PreviewScene, view: View, size: tuple[int, int], exposure_ev: float = 0.0) -> np.ndarray:
-    """(h,w,3) float32 linear display values (1.0 = display white at exposure 0)."""
+def render(scene: PreviewScene, view: View, size: tuple[int, int], exposure_ev: float = 0.0,
+           supersample: int = SUPERSAMPLE) -> np.ndarray:
+    """(h,w,3) float32 linear display values (1.0 = display white at exposure 0), the mean of
+    ``supersample`` x ``supersample`` samples per pixel."""
     import moderngl
 
     w, h = size
-    sw, sh = w * SUPERSAMPLE, h * SUPERSAMPLE
+    sw, sh = w * supersample, h * supersample
     ctx = create_context()
     try:
         prog = ctx.program(vertex_shader=_VERTEX, fragment_shader=_FRAGMENT)
@@ -90,6 +101,7 @@ def render(scene: PreviewScene, view: View, size: tuple[int, int], exposure_ev: 
         ctx.cull_face = "back"
         prog["clip_from_world"].write(view.view_projection(w / h).T.astype(np.float32).tobytes())
         prog["gain"].value = float(2.0 ** exposure_ev)
+        prog["depth_scale"].value = float(1.0 / np.log2(view.far + 1.0))
         lightmap = _texture(ctx, scene.lightmap, repeat=False)
         lightmap.use(0)
         prog["lightmap"].value = 0
@@ -119,7 +131,7 @@ def render(scene: PreviewScene, view: View, size: tuple[int, int], exposure_ev: 
         px = np.frombuffer(fbo.read(components=3, dtype="f4"), dtype=np.float32).reshape(sh, sw, 3)[::-1]
     finally:
         ctx.release()
-    return px.reshape(h, SUPERSAMPLE, w, SUPERSAMPLE, 3).mean(axis=(1, 3))
+    return px.reshape(h, supersample, w, supersample, 3).mean(axis=(1, 3))
 
 
 def parse_size(text: str) -> tuple[int, int]:
