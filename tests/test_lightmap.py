@@ -88,6 +88,9 @@ def test_cli_writes_exr_and_png(tmp_path, samples_dir):
     import json
 
     info = json.loads((tmp_path / "r.json").read_text())["lightmap"]
+    # Every covered texel gathered its direct light (the report says how).
+    gathered = info["final_gather"]
+    assert gathered["used"] and gathered["points"] == info["covered_texels"] and gathered["links_gathered"] > 0
     lin = read_image(exr)
     png = read_image(tmp_path / "lm.png")
     assert lin.shape[:2] == (info["height"], info["width"]) and png.shape == lin.shape

@@ -115,6 +115,32 @@ def test_dense_clutter_with_ray_transport_matches_the_reference():
     assert 0.9 < ours.mean() / ref.mean() < 1.1, ours.mean() / ref.mean()
 
 
+def test_dense_clutter_direct_light_through_the_final_gather_matches_the_reference():
+    """The same balls' direct light as the lightmap reads it: gathered at each point (its own
+    normal, its own shadow rays) from the links of its cluster instead of pushed down by
+    orientation. Measured: the smooth field gives 0.48x the reference's direct light, the gather
+    1.00x. (The balls' indirect light stays the ray transport's, too bright here.)"""
+    from texvis_bake.bake.final_gather import gather_correction, prepare_gather
+    from texvis_bake.reference import ReferenceEstimator
+    from texvis_bake.solve.solver import direct_light
+
+    scene, tri, bary, _ = _clutter_with_reference()
+    prepared = prepare(scene)
+    try:
+        sol = solve(prepared, SolverConfig(quality="draft", indirect="rays"))
+        back = np.zeros(len(tri), dtype=bool)
+        node, _ = sol.locate(tri, bary, back)
+        smooth = direct_light(sol).evaluate(tri, bary, back=back)[:, 1]
+        fg = prepare_gather(sol, 64)
+        gathered = smooth + sol.hierarchy.nodes.rho[node, 1] * gather_correction(fg, tri, bary, back,
+                                                                                 prepared.rays)[:, 1]
+        ref = ReferenceEstimator(scene, prepared.rays).direct_radiosity(tri, bary, samples=512, seed=4).radiosity[:, 1]
+    finally:
+        prepared.close()
+    assert 0.95 < gathered.mean() / ref.mean() < 1.05, gathered.mean() / ref.mean()
+    assert not 0.8 < smooth.mean() / ref.mean() < 1.2, smooth.mean() / ref.mean()
+
+
 def test_lightmap_shows_the_inside_of_a_room_modelled_facing_out():
     """Double-sided walls whose front faces out of the room: a lightmap texel holds one value
     for both sides and must show the lit inside (it showed the outside: black)."""

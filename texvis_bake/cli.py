@@ -85,6 +85,8 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--no-mitsuba", action="store_true", help="scenes: skip the Mitsuba check")
     bench.add_argument("--indirect", default="rays", help="scenes: indirect light method(s) to bake with: "
                        "rays, links, or links,rays for both side by side (default rays, the solver's default)")
+    bench.add_argument("--final-gather", default="on", help="scenes: the lightmap's final gather of direct light: "
+                       "on, off, or on,off to bake each scene both ways side by side")
     bench.add_argument("-o", "--output", default=None, help="scenes: output directory (default out/bench_scenes)")
     bench.add_argument("--sizes", default=None, help="polygon counts (solve; default "
                        "1000,4000,16000,64000) or triangle counts (atlas; default 20000,70000)")
@@ -181,7 +183,7 @@ def main(argv: list[str] | None = None) -> int:
                 from .bench import scenes
 
                 return scenes.main(args.paths, args.output, args.quality, args.scaling, args.mitsuba_spp,
-                                   not args.no_mitsuba, args.indirect)
+                                   not args.no_mitsuba, args.indirect, args.final_gather)
             if args.name == "atlas":
                 from .bench import atlas
 

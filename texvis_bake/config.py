@@ -182,6 +182,14 @@ class LightmapOptions:
         "count, at most half of it for raised objects). Objects left under it are listed in the "
         "report and warned of. 0 turns it off.", minimum=0.0, maximum=64.0)
     padding: int = param(2, "", "Texels between charts (filled by dilation).", minimum=1, maximum=16)
+    final_gather: bool = param(
+        True, "", "Recompute each texel's direct light at its own point from the solver's links "
+        "(exact form factor to each emitter element, the texel's own shadow rays where a link is "
+        "partly visible) instead of reading the solution's smooth field: shadow edges, penumbrae "
+        "and lamps near walls at texel resolution. With indirect = 'rays' only.")
+    gather_rays: int | None = param(
+        None, "", "Final gather: shadow rays per texel and partly visible emitter element "
+        "(rounded up to a square). Default: 16 x f (quality knob), 4..256.", minimum=1, maximum=256)
     reuse_uv: bool = param(
         False, "", "Use the input's second UV set (USD primvars:st1, glTF TEXCOORD_1) as the lightmap "
         "layout instead of unwrapping with xatlas (it must lie in [0,1] without overlaps).")

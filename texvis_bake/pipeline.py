@@ -12,6 +12,7 @@ from pathlib import Path
 from .bake.vertex_colors import bake_vertex_colors
 from .bake.asset import build_asset
 from .bake.atlas import ChartJob, atlas_from_uvs, build_atlas
+from .bake.final_gather import gather_rays, prepare_gather
 from .bake.sides import SIDES_BACK_ONLY, SIDES_BOTH, SIDES_FRONT_ONLY, lightmap_sides
 from .bake.lightmap import auto_density, bake_lightmap, png_scale_w_m2, receiving_triangles
 from .config import BakeJob, LightmapOptions, quality_factor
@@ -98,7 +99,7 @@ def run_bake(job: BakeJob, progress: Progress | None = None, scene=None) -> Bake
             written += [lightmap_path, lightmap_path.with_suffix(".png")]
             lightmap_info, lm = bake_lightmap_files(job.atlas, job.solver.threads, solution, lightmap_path,
                                                     times, progress, job.overwrite, quality=job.solver.quality,
-                                                    budget=budget, charts=charts)
+                                                    budget=budget, charts=charts, seed=job.solver.seed)
             if not keep_lightmap:
                 lightmap_info.update(exr=None, png=None, embedded_in=str(out))
         t = time.perf_counter()
@@ -167,6 +168,14 @@ def _sides_report(scene, sides) -> dict:
     return out
 
 
+def _gather_report(opts: LightmapOptions, gather) -> dict:
+    if gather is not None:
+        return {"used": True, **gather.stats.as_dict()}
+    why = "turned off (final_gather = false)" if not opts.final_gather else \
+        "the links carry indirect light too (indirect = 'links'): texels read the solution's field"
+    return {"used": False, "why": why}
+
+
 def _atlas_warnings(atlas) -> list[str]:
     """One line for the under-sampled objects of the atlas, if any."""
     st = atlas.charts
@@ -182,7 +191,7 @@ def _atlas_warnings(atlas) -> list[str]:
 
 def bake_lightmap_files(opts: LightmapOptions, threads: int, solution, path: Path, times: dict,
                         progress: Progress | None = None, overwrite: bool = False, quality: str = "medium",
-                        budget: Budget | None = None, charts: ChartJob | None = None):
+                        budget: Budget | None = None, charts: ChartJob | None = None, seed: int = 1):
     """Atlas, texels and the EXR + PNG files; adds their seconds to ``times`` ('atlas',
     'texels', 'lightmap_files') and returns (the report's ``lightmap`` section, the Lightmap).
     The automatic density follows the quality knob: about a (1024 sqrt(f))^2 atlas."""
@@ -199,7 +208,10 @@ def bake_lightmap_files(opts: LightmapOptions, threads: int, solution, path: Pat
         budget.check("packing the lightmap atlas")
     t = time.perf_counter()
     progress.update("lightmap texels", force=True)
-    lm = bake_lightmap(solution, atlas, mask)
+    gather = None
+    if opts.final_gather:
+        gather = prepare_gather(solution, gather_rays(quality_factor(quality), opts.gather_rays), seed=seed)
+    lm = bake_lightmap(solution, atlas, mask, gather=gather)
     times["texels"] = time.perf_counter() - t
     if budget is not None:
         budget.check("evaluating the lightmap texels")
@@ -216,6 +228,7 @@ def bake_lightmap_files(opts: LightmapOptions, threads: int, solution, path: Pat
             "covered_texels": int(lm.covered.sum()), "charts_cached": atlas.charts_cached,
             "charts_computed": atlas.charts_computed, "png_scale_w_m2": scale,
             "charts": atlas.charts, "two_sided": _sides_report(scene, sides),
+            "final_gather": _gather_report(opts, gather),
             "warnings": _atlas_warnings(atlas),
             "layout": "input UV set 1" if opts.reuse_uv else "xatlas",
             "holds": "irradiance W/m^2 (light the renderer multiplies by albedo; emission not included)"}, lm

@@ -21,6 +21,7 @@ import numpy as np
 from numba import njit
 
 from .atlas import Atlas
+from .final_gather import gather_correction
 from .sides import SIDES_BOTH, shows_back
 
 
@@ -131,10 +132,11 @@ def dilate(image: np.ndarray, filled: np.ndarray, rings: int) -> tuple[np.ndarra
     return img, ok
 
 
-def bake_lightmap(solution, atlas: Atlas, tri_mask: np.ndarray | None = None) -> Lightmap:
+def bake_lightmap(solution, atlas: Atlas, tri_mask: np.ndarray | None = None, gather=None) -> Lightmap:
     """Evaluate the solution at every covered texel of ``atlas`` and fill the padding. With a
     two-sided layout (``atlas.sides``) the second charts show the back patches and the black
-    chart's texels hold zero."""
+    chart's texels hold zero. ``gather`` (:class:`.final_gather.FinalGather`): each texel's
+    direct light is gathered at its own point."""
     scene = solution.prepared.scene
     t = scene.n_triangles
     ids = np.arange(t) if tri_mask is None else np.nonzero(tri_mask)[0]
@@ -158,6 +160,8 @@ def bake_lightmap(solution, atlas: Atlas, tri_mask: np.ndarray | None = None) ->
     rho = scene.tri_reflectance()[fid]
     m = scene.tri_exitance()[fid]
     irr = np.where(rho > 0, (b - m) / np.where(rho > 0, rho, 1.0), 0.0)
+    if gather is not None:
+        irr = irr + gather_correction(gather, fid, bc, back, solution.prepared.rays)
     img = np.zeros((atlas.height, atlas.width, 3), dtype=np.float32)
     img[covered] = np.maximum(irr, 0.0)
     face[covered] = fid

@@ -71,9 +71,10 @@ def decimate(scene, target_triangles: int):
                    tri_source_face=np.arange(len(tri), dtype=np.int64), corner_uv0=None, corner_uv1=None)
 
 
-def _child(scene_path: str, out: str, quality: str, target: int, indirect: str = "rays") -> int:
+def _child(scene_path: str, out: str, quality: str, target: int, indirect: str = "rays",
+           final_gather: bool = True) -> int:
     """One bake in this (fresh) process; the report goes beside ``out``."""
-    from ..config import BakeJob, SolverConfig
+    from ..config import BakeJob, LightmapOptions, SolverConfig
     from ..io import read_scene
     from ..pipeline import run_bake
 
@@ -83,7 +84,8 @@ def _child(scene_path: str, out: str, quality: str, target: int, indirect: str =
     if target > 0:
         scene = decimate(scene, target)
     job = BakeJob(scene=scene_path, output=out, report=str(Path(out).with_suffix(".json")), overwrite=True,
-                  solver=SolverConfig(quality=quality, indirect=indirect))
+                  solver=SolverConfig(quality=quality, indirect=indirect),
+                  atlas=LightmapOptions(final_gather=final_gather))
     r = run_bake(job, scene=scene).report
     r["times_s"]["load"] = load_s           # the file's load, not the hand-over of the decimated copy
     r["bench_triangles"] = int(scene.n_triangles)
@@ -92,7 +94,7 @@ def _child(scene_path: str, out: str, quality: str, target: int, indirect: str =
 
 
 def bake_in_fresh_process(scene: Path, out_dir: Path, quality: str, target: int = 0, cold: bool = True,
-                          indirect: str = "rays") -> dict:
+                          indirect: str = "rays", final_gather: bool = True) -> dict:
     """Bake ``scene`` (decimated to ``target`` triangles when > 0) in a new Python process;
     returns its report plus ``wall_s`` and ``peak_rss_gib`` measured from outside. ``cold``: with
     an empty cache folder (no cached lightmap charts or cost calibration), as on a new machine."""
@@ -105,7 +107,7 @@ def bake_in_fresh_process(scene: Path, out_dir: Path, quality: str, target: int 
         env["XDG_CACHE_HOME"] = tmp.name
     out = out_dir / ("baked.usdc" if target == 0 else f"baked_{target}.usdc")
     cmd = [sys.executable, "-m", "texvis_bake.bench.scenes", "--child", str(scene), str(out), quality, str(target),
-           indirect]
+           indirect, "1" if final_gather else "0"]
     t0 = time.perf_counter()
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env)
     log = proc.stdout.read().decode(errors="replace") if proc.stdout else ""
@@ -138,7 +140,9 @@ def _row(name: str, r: dict) -> dict:
             "bytes_per_link": r["memory"].get("bytes_per_link"),
             "rays": s.get("rays", 0), "iterations": s.get("iterations_per_pass", []),
             "residual": s.get("residual_relative_to_display_white", 0.0),
-            "leaf_elements": r["hierarchy"].get("leaf_elements", 0)}
+            "leaf_elements": r["hierarchy"].get("leaf_elements", 0),
+            "covered_texels": r.get("lightmap", {}).get("covered_texels", 0),
+            "gather": r.get("lightmap", {}).get("final_gather", {})}
 
 
 def _mitsuba(scene: Path, r: dict, out_dir: Path, spp: int) -> dict:
@@ -157,17 +161,22 @@ def growth_exponent(sizes, seconds) -> float:
 
 
 def run(scenes: list[Path], out_dir: Path, quality: str = "medium", scaling: bool = False,
-        mitsuba_spp: int = 1024, mitsuba: bool = True, indirect: tuple[str, ...] = ("rays",)) -> dict:
-    """Bake each scene with each indirect method in ``indirect`` (one fresh process each, side
-    by side in this run), check each against Mitsuba, optionally the scaling series."""
+        mitsuba_spp: int = 1024, mitsuba: bool = True, indirect: tuple[str, ...] = ("rays",),
+        final_gather: tuple[bool, ...] = (True,)) -> dict:
+    """Bake each scene with each indirect method in ``indirect`` and each final-gather setting
+    in ``final_gather`` (one fresh process each, side by side in this run), check each against
+    Mitsuba, optionally the scaling series."""
     rows, checks, scaling_rows = [], {}, {}
-    jobs = [(scene, method) for scene in scenes for method in indirect]
-    for scene, method in jobs:
+    jobs = [(scene, method, fg) for scene in scenes for method in indirect for fg in final_gather]
+    for scene, method, fg in jobs:
         name = scene.parent.name if scene.name.startswith("scene.") else scene.stem
         sdir = out_dir / name
-        if len(indirect) > 1:
-            name, sdir = f"{name} [{method}]", out_dir / f"{name}_{method}"
-        r = bake_in_fresh_process(scene, sdir, quality, indirect=method)
+        tags = ([method] if len(indirect) > 1 else []) + (["gather " + ("on" if fg else "off")]
+                                                          if len(final_gather) > 1 else [])
+        if tags:
+            name = f"{name} [{', '.join(tags)}]"
+            sdir = out_dir / (sdir.name + "_" + "_".join(t.replace(" ", "_") for t in tags))
+        r = bake_in_fresh_process(scene, sdir, quality, indirect=method, final_gather=fg)
         rows.append(_row(name, r))
         print(_format_row(rows[-1]), flush=True)
         if mitsuba:
@@ -178,7 +187,7 @@ def run(scenes: list[Path], out_dir: Path, quality: str = "medium", scaling: boo
             for size in SCALING_SIZES:
                 if size >= rows[-1]["triangles"]:
                     continue
-                rr = _row(name, bake_in_fresh_process(scene, sdir, quality, size, indirect=method))
+                rr = _row(name, bake_in_fresh_process(scene, sdir, quality, size, indirect=method, final_gather=fg))
                 pts.append(rr)
                 print("  " + _format_row(rr), flush=True)
             pts.append(rows[-1])
@@ -194,9 +203,16 @@ def _format_row(r: dict) -> str:
     kinds = ", ".join(f"{k} {v:,}" for k, v in r["links_by_kind"].items() if isinstance(v, int))
     return (f"{r['scene']}: {r['triangles']:,} tris, wall {r['wall_s']:.1f} s (bake {r['total_s']:.1f} s: load "
             f"{r['load_s']:.1f}, prepare {r['prepare_s']:.1f}, solve {r['solve_s']:.1f} [refine {r['refine_s']:.1f}, "
-            f"iterate {r['iterate_s']:.1f}], atlas {r['atlas_s']:.1f}, texels {r['texels_s']:.1f}, files+export "
+            f"iterate {r['iterate_s']:.1f}], atlas {r['atlas_s']:.1f}, texels {r['texels_s']:.1f}{_gather_text(r)}, files+export "
             f"{r['export_s']:.1f}), peak {r['peak_gib']:.2f} GiB, {r['leaf_elements']:,} leaves, {r['links']:,} links "
             f"({kinds}), {r['rays']:,} rays, iterations {r['iterations']}, residual {r['residual']:.1e}")
+
+
+def _gather_text(r: dict) -> str:
+    g = r.get("gather") or {}
+    if not g.get("used"):
+        return " [no final gather]"
+    return f" [{r['covered_texels']:,} texels, final gather {g['seconds']:.1f} s, {g['shadow_rays']:,} shadow rays]"
 
 
 def _format_check(c: dict) -> str:
@@ -225,7 +241,7 @@ def print_table(result: dict) -> None:
 
 
 def main(scenes: list[str], out: str | None, quality: str, scaling: bool, spp: int, mitsuba: bool,
-         indirect: str = "rays") -> int:
+         indirect: str = "rays", final_gather: str = "on") -> int:
     from ..errors import ConfigError
 
     paths = [Path(s) for s in scenes] if scenes else [p for p in DEFAULT_SCENES if p.is_file()]
@@ -241,12 +257,18 @@ def main(scenes: list[str], out: str | None, quality: str, scaling: bool, spp: i
     for m in methods:
         if m not in ("links", "rays"):
             raise ConfigError(f"bench scenes: --indirect {m!r}: must be links, rays or links,rays")
-    print_table(run(paths, out_dir, quality, scaling, spp, mitsuba, methods or ("rays",)))
+    gathers = []
+    for g in (x.strip() for x in final_gather.split(",") if x.strip()):
+        if g not in ("on", "off"):
+            raise ConfigError(f"bench scenes: --final-gather {g!r}: must be on, off or on,off")
+        gathers.append(g == "on")
+    print_table(run(paths, out_dir, quality, scaling, spp, mitsuba, methods or ("rays",), tuple(gathers) or (True,)))
     print(f"\nfiles in {out_dir}")
     return 0
 
 
 if __name__ == "__main__":
-    if len(sys.argv) == 7 and sys.argv[1] == "--child":
-        raise SystemExit(_child(sys.argv[2], sys.argv[3], sys.argv[4], int(sys.argv[5]), sys.argv[6]))
+    if len(sys.argv) == 8 and sys.argv[1] == "--child":
+        raise SystemExit(_child(sys.argv[2], sys.argv[3], sys.argv[4], int(sys.argv[5]), sys.argv[6],
+                                sys.argv[7] == "1"))
     raise SystemExit("usage: texvis-bake bench scenes [SCENE ...]")

@@ -51,7 +51,7 @@ class RayScene:
              shifted: bool = False):
         n = len(origins)
         self.rays_cast += n
-        o = origins.astype(np.float32) if shifted else (origins - self.shift).astype(np.float32)
+        o = np.asarray(origins, dtype=np.float32) if shifted else (origins - self.shift).astype(np.float32)
         d = dirs.astype(np.float32, copy=False)
         t = dists.astype(np.float32, copy=False)
         if self.n_triangles == 0:
@@ -93,6 +93,8 @@ class RayScene:
         out = np.zeros(len(origins), dtype=bool)
         if not np.any(ok):
             return out
+        if ok.all():             # the usual case: no copies of the rays
+            return self._run(o, d, t, "OCCLUDED", shifted=True) != -1
         res = self._run(o[ok], d[ok], t[ok], "OCCLUDED", shifted=True)
         out[ok] = res != -1
         return out

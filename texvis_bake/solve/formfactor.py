@@ -44,7 +44,12 @@ def _clip_to_halfspace(y, n, poly, nv, out):
 @njit(cache=True)
 def point_polygon(y, n, poly, nv):
     """Point-to-polygon form factor (see module docstring). ``poly`` (>=nv,3)."""
-    clipped = np.empty((8, 3))
+    return point_polygon_buf(y, n, poly, nv, np.empty((8, 3)))
+
+
+@njit(cache=True)
+def point_polygon_buf(y, n, poly, nv, clipped):
+    """:func:`point_polygon` with a caller's (8,3) scratch array (no allocation per call)."""
     m = _clip_to_halfspace(y, n, poly, nv, clipped)
     if m < 3:
         return 0.0

@@ -80,6 +80,7 @@ class Solution:
     # transport of indirect light (solve.transport) the textures carry the exitance only.
     texture_source_b: np.ndarray | None = None
     _corner: np.ndarray | None = field(default=None, repr=False)
+    _corner_ids: tuple | None = field(default=None, repr=False)
 
     @property
     def hierarchy(self):
@@ -127,31 +128,16 @@ class Solution:
         h = self.hierarchy
         nd = h.nodes
         n = nd.n
-        leaves = np.nonzero((nd.n_children[:n] == 0) & (nd.kind[:n] == ELEMENT))[0]
         cv = np.zeros((n, 4, 3))
+        leaves, nv, valid, inv, k = self.corner_index()
         if len(leaves):
-            nv = nd.nverts[leaves]
             m = len(leaves)
-            pos = nd.verts[leaves].reshape(-1, 3)
-            valid = (np.arange(4)[None, :] < nv[:, None]).reshape(-1)
-            group = np.repeat(h.patches.smooth_group[nd.patch[leaves]], 4)
-            scale = 1e-6 * (h.diagonal_m or 1.0)
-            q = np.round(pos / scale).astype(np.int64)
-            # Leaves only share corners with leaves lit by the same convolution links: a textured
-            # leaf's direct light is in its texture, its neighbour's in the smooth field, and
-            # averaging the two fields added the neighbour's direct light to the texture (a
-            # standing box's shadow on 0.25 m^2 receivers: +30 % of the reference there).
-            sig = np.repeat(self._texture_signature()[leaves], 4)
-            key = np.column_stack([group, sig, q])[valid]
-            _, inv = np.unique(key, axis=0, return_inverse=True)
-            inv = inv.reshape(-1)
             w = np.repeat(nd.area[leaves], 4)[valid]
             # Each leaf's own field extrapolated to its corners, then averaged over the leaves
             # sharing the corner.
             ext = CORNERS[np.where(nv == 4, 0, 1)]                       # (m,4,4)
             own = np.maximum(np.einsum("mij,mjc->mic", ext, self.b_samples[leaves]), 0.0)
             val = own.reshape(-1, 3)[valid]
-            k = int(inv.max()) + 1
             acc = np.zeros((k, 3))
             for c in range(3):
                 acc[:, c] = np.bincount(inv, weights=w * val[:, c], minlength=k)
@@ -165,6 +151,42 @@ class Solution:
             cv[leaves] = flat
         self._corner = cv
         return cv
+
+    def corner_index(self) -> tuple:
+        """Which leaf corners share a smooth-shading value: (leaves (m,), their nverts (m,),
+        valid (4m,) corner rows that exist, inv (valid rows,) shared-corner id, number of ids).
+        Depends only on the hierarchy and the convolution textures, so solutions that share both
+        share it."""
+        if self._corner_ids is not None:
+            return self._corner_ids
+        h = self.hierarchy
+        nd = h.nodes
+        n = nd.n
+        leaves = np.nonzero((nd.n_children[:n] == 0) & (nd.kind[:n] == ELEMENT))[0]
+        nv = nd.nverts[leaves]
+        valid = (np.arange(4)[None, :] < nv[:, None]).reshape(-1)
+        if not len(leaves):
+            self._corner_ids = (leaves, nv, valid, np.zeros(0, np.int64), 0)
+            return self._corner_ids
+        pos = nd.verts[leaves].reshape(-1, 3)
+        group = np.repeat(h.patches.smooth_group[nd.patch[leaves]], 4)
+        scale = 1e-6 * (h.diagonal_m or 1.0)
+        q = np.round(pos / scale).astype(np.int64)
+        # Leaves only share corners with leaves lit by the same convolution links: a textured
+        # leaf's direct light is in its texture, its neighbour's in the smooth field, and
+        # averaging the two fields added the neighbour's direct light to the texture (a
+        # standing box's shadow on 0.25 m^2 receivers: +30 % of the reference there).
+        sig = np.repeat(self._texture_signature()[leaves], 4)
+        cols = [c[valid] for c in (group, sig, q[:, 0], q[:, 1], q[:, 2])]
+        order = np.lexsort(cols[::-1])
+        srt = [c[order] for c in cols]
+        new = np.ones(len(order), dtype=bool)
+        new[1:] = np.any([c[1:] != c[:-1] for c in srt], axis=0)
+        ids = np.cumsum(new) - 1
+        inv = np.empty(len(order), dtype=np.int64)
+        inv[order] = ids
+        self._corner_ids = (leaves, nv, valid, inv, int(ids[-1]) + 1)
+        return self._corner_ids
 
     def _texture_signature(self) -> np.ndarray:
         """(n,) int64: the same for leaves lit by the same set of convolution links (0: none)."""

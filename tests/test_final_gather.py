@@ -1,0 +1,138 @@
+"""The lightmap's final gather of direct light (bake.final_gather) against known answers."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from texvis_bake.bake.final_gather import gather_correction, prepare_gather
+from texvis_bake.config import SolverConfig
+from texvis_bake.prepare import prepare
+from texvis_bake.solve.formfactor import point_polygon
+from texvis_bake.solve.solver import solve
+
+LAMP_EXITANCE = 40.0
+LAMP_HALF = 0.25            # a 0.5 m square lamp 1 m above the floor, facing down
+BLOCKER_HALF = 0.15         # a black 0.3 m plate half way up (None: no blocker)
+FLOOR_HALF = 1.0
+
+
+def _floor_lamp(blocker: bool):
+    from texvis_bake.scene import SceneBuilder
+
+    b = SceneBuilder("<floor under a lamp>")
+    white = b.material("white", (0.5,) * 3)
+    black = b.material("black", (0.0,) * 3)
+    lamp = b.material("lamp", (0.0,) * 3, (LAMP_EXITANCE,) * 3)
+    q = np.array([(-1, 0, -1), (-1, 0, 1), (1, 0, 1), (1, 0, -1)], dtype=float)
+    b.add_mesh("floor", q * FLOOR_HALF, np.array([[0, 1, 2], [0, 2, 3]]), white)
+    b.add_mesh("lamp", q * LAMP_HALF + (0, 1.0, 0), np.array([[0, 2, 1], [0, 3, 2]]), lamp, is_light=True)
+    if blocker:
+        b.add_mesh("plate", q * BLOCKER_HALF + (0, 0.5, 0), np.array([[0, 1, 2], [0, 2, 3]]), black,
+                   double_sided=True)
+    return b.build()
+
+
+def _floor_points(xs: np.ndarray, z: float = 0.03):
+    """Triangle ids and barycentrics of floor points (x, 0, z) (the floor is triangles 0, 1)."""
+    v = np.array([(-1, 0, -1), (-1, 0, 1), (1, 0, 1), (1, 0, -1)], dtype=float) * FLOOR_HALF
+    tris = [(0, 1, 2), (0, 2, 3)]
+    ids, bary = [], []
+    for x in xs:
+        p = np.array([x, 0.0, z])
+        for t, (i, j, k) in enumerate(tris):
+            a, b_, c = v[i][[0, 2]], v[j][[0, 2]], v[k][[0, 2]]
+            m = np.column_stack([b_ - a, c - a])
+            u, w = np.linalg.solve(m, p[[0, 2]] - a)
+            if u >= -1e-12 and w >= -1e-12 and u + w <= 1 + 1e-12:
+                ids.append(t)
+                bary.append((1 - u - w, u, w))
+                break
+    return np.array(ids), np.array(bary)
+
+
+def _reference(xs: np.ndarray, z: float, blocker: bool, n: int = 256) -> np.ndarray:
+    """Direct irradiance W/m^2 at floor points by quadrature over the lamp, the plate's shadow
+    decided exactly (the segment crosses the plate's plane half way)."""
+    s = (np.arange(n) + 0.5) / n * 2 * LAMP_HALF - LAMP_HALF
+    lx, lz = np.meshgrid(s, s)
+    lx, lz = lx.ravel(), lz.ravel()
+    d_a = (2 * LAMP_HALF / n) ** 2
+    out = []
+    for x in xs:
+        dx, dz, h = lx - x, lz - z, 1.0
+        r2 = dx * dx + dz * dz + h * h
+        k = h * h / (r2 * r2)
+        if blocker:
+            px, pz = x + 0.5 * dx, z + 0.5 * dz
+            k = k * ~((np.abs(px) < BLOCKER_HALF) & (np.abs(pz) < BLOCKER_HALF))
+        out.append(LAMP_EXITANCE / math.pi * float(k.sum()) * d_a)
+    return np.array(out)
+
+
+def _irradiance(blocker: bool, xs: np.ndarray, z: float, rays: int):
+    scene = _floor_lamp(blocker)
+    prepared = prepare(scene)
+    try:
+        sol = solve(prepared, SolverConfig(quality="draft"))
+        ids, bary = _floor_points(xs, z)
+        back = np.zeros(len(ids), dtype=bool)
+        smooth = sol.evaluate(ids, bary, back=back)[:, 0] / 0.5
+        fg = prepare_gather(sol, rays)
+        gathered = smooth + gather_correction(fg, ids, bary, back, prepared.rays)[:, 0]
+    finally:
+        prepared.close()
+    return smooth, gathered, fg
+
+
+def test_gathered_light_of_an_unoccluded_lamp_is_the_exact_form_factor():
+    """Nothing between floor and lamp: every texel's light is M F(point -> lamp), the closed
+    form, to rounding (the smooth field only interpolates it)."""
+    xs = np.linspace(-0.95, 0.95, 39)
+    smooth, gathered, fg = _irradiance(False, xs, 0.03, 32)
+    lamp = np.array([(-1, 1, -1), (1, 1, -1), (1, 1, 1), (-1, 1, 1)], dtype=float) * [LAMP_HALF, 1, LAMP_HALF]
+    exact = np.array([LAMP_EXITANCE * point_polygon(np.array([x, 0.0, 0.03]), np.array([0.0, 1.0, 0.0]), lamp, 4)
+                      for x in xs])
+    np.testing.assert_allclose(gathered, exact, rtol=1e-6)
+    assert np.max(np.abs(smooth - exact)) > 1e-4 * exact.max()      # the smooth field is not exact
+    assert fg.stats.points == len(xs)
+
+
+def test_gathered_penumbra_follows_the_exact_shadow_where_the_smooth_field_does_not():
+    """A plate half way to the lamp: along a line through its shadow the gathered light is
+    within 2.5 % of the unshadowed light of the exact answer at every point (1 % on average),
+    and at least twice as close as the solution's smooth field."""
+    xs = np.linspace(-0.9, 0.9, 73)
+    z = 0.03
+    smooth, gathered, fg = _irradiance(True, xs, z, 256)
+    ref = _reference(xs, z, True)
+    top = ref.max()
+    err_g = np.abs(gathered - ref) / top
+    err_s = np.abs(smooth - ref) / top
+    assert err_g.max() < 0.025, err_g.max()
+    assert err_g.mean() < 0.01, err_g.mean()
+    assert err_g.mean() < 0.5 * err_s.mean(), (err_g.mean(), err_s.mean())
+    assert fg.stats.rays > 0
+
+
+def test_gather_is_deterministic_and_not_used_when_links_carry_indirect_light():
+    xs = np.linspace(-0.5, 0.5, 11)
+    _, a, _ = _irradiance(True, xs, 0.03, 32)
+    _, b, _ = _irradiance(True, xs, 0.03, 32)
+    np.testing.assert_array_equal(a, b)
+    scene = _floor_lamp(True)
+    prepared = prepare(scene)
+    try:
+        sol = solve(prepared, SolverConfig(quality="draft", indirect="links"))
+        assert prepare_gather(sol, 32) is None
+    finally:
+        prepared.close()
+
+
+@pytest.mark.parametrize("rays", [8, 64])
+def test_gather_rays_budget_is_kept(rays):
+    """Each point casts at most its budget (first rays, then the rest only in a penumbra)."""
+    xs = np.linspace(-0.9, 0.9, 37)
+    _, _, fg = _irradiance(True, xs, 0.03, rays)
+    assert 0 < fg.stats.rays <= rays * len(xs)

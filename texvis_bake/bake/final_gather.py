@@ -1,0 +1,528 @@
+"""Final gather of the direct light at lightmap texels (the display pass of hierarchical
+radiosity: Lischinski et al. 1993, Smits et al. 1994).
+
+The solution holds a leaf's irradiance at four sample points and shades between them; under a
+shadow edge, a penumbra or a lamp close to a wall that field is far smoother than the light. Here
+each texel's direct irradiance is recomputed at its own surface point from the links the solver
+refined: every link of the texel's leaf and of each of its ancestors (a cluster's links too),
+with
+
+- the exact point-to-polygon form factor to each emitter element (for a cluster emitter, to each
+  of its emitting patches; clusters with more than ``MAX_CLUSTER_POLYGONS`` of them keep the
+  solver's value), times the emitter's exitance; a directional light gives E cos(theta);
+- visibility: 1 where the link was proven visible; otherwise the texel's own shadow rays to
+  stratified, seeded points on the emitter (directional light: directions in its cone), each
+  weighted by its point-to-point kernel cos cos / r^2 so the fraction seen is the fraction of
+  the form factor seen.
+
+The texel keeps everything else of the solution's field (the indirect light, the convolution
+links' textures): only the smooth field of the gathered links is replaced,
+
+    H(x) = H_solution(x) - H_links,smooth(x) + H_links,gathered(x).
+
+Used with ray transport of the indirect light (``SolverConfig.indirect = "rays"``), where the
+links carry the emitters' light only. Rays go to Embree in chunks of points; no Python per texel.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, replace
+
+import numpy as np
+from numba import njit, prange
+
+from ..prepare.hierarchy import CLUSTER
+from ..solve.formfactor import point_polygon_buf
+from ..solve.links import VIS_DEFERRED, VIS_FULL
+
+# A cluster emitter with more emitting patches than this keeps the solver's smooth value.
+MAX_CLUSTER_POLYGONS = 16
+# Points per chunk (each chunk's rays are cast together: ~50 B per ray).
+CHUNK_POINTS = 65_536
+# Parts of distinct emitting patches one point merges (more: gathered part by part).
+MERGED_PATCHES = 64
+
+
+@dataclass
+class GatherStats:
+    points: int = 0
+    links_gathered: int = 0
+    links_kept_smooth: int = 0
+    point_links: int = 0
+    rays: int = 0
+    rays_per_point: int = 0
+    seconds: float = 0.0
+    seconds_smooth: float = 0.0     # the gathered links' smooth field at the points
+    seconds_links: float = 0.0      # walking the links: form factors, proven-visible light
+    seconds_shadow_rays: float = 0.0
+
+    def as_dict(self) -> dict:
+        return {"points": self.points, "links_gathered": self.links_gathered,
+                "links_kept_smooth": self.links_kept_smooth,
+                "partly_visible_pairs": self.point_links, "shadow_rays": self.rays,
+                "rays_per_point": self.rays_per_point, "seconds": round(self.seconds, 3),
+                "seconds_smooth_field": round(self.seconds_smooth, 3), "seconds_links": round(self.seconds_links, 3),
+                "seconds_shadow_rays": round(self.seconds_shadow_rays, 3)}
+
+
+def gather_rays(quality_factor: float, explicit: int | None = None) -> int:
+    """Shadow rays per texel, shared by its partly visible emitters: 32 f (8..1024)."""
+    return int(explicit) if explicit else int(min(1024, max(8, round(32 * quality_factor))))
+
+
+# ---------------------------------------------------------------------------- emitter tables
+@dataclass
+class EmitterTables:
+    """The emitting polygons the links reach. Rows of ``verts`` (P,4,3) m, ``nverts`` (P,),
+    ``normal`` (P,3), ``centre`` (P,3), ``exitance`` (P,3) W/m^2: first whole emitting patches,
+    then emitter elements that are parts of a patch. Per node (n,): ``elem_row`` (the element's
+    own row, -1 for clusters), ``patch_row`` (its patch's row), ``whole`` (the element is its
+    patch's root), ``slot`` (clusters: row range ``poff[slot]``..``poff[slot+1]`` of
+    ``plist``, their emitting patches); ``conv_source`` (P,) rows of patches some convolution
+    link draws (their parts are gathered part by part)."""
+
+    verts: np.ndarray
+    nverts: np.ndarray
+    normal: np.ndarray
+    centre: np.ndarray
+    exitance: np.ndarray
+    elem_row: np.ndarray
+    patch_row: np.ndarray
+    whole: np.ndarray
+    slot: np.ndarray
+    poff: np.ndarray
+    plist: np.ndarray
+    conv_source: np.ndarray
+
+
+def _emitter_tables(sol, links) -> tuple[EmitterTables, np.ndarray]:
+    """The tables for ``links`` and which links are gathered (len(links),) bool: not deferred,
+    and an emitting element, a directional light or a cluster of at most
+    ``MAX_CLUSTER_POLYGONS`` emitting patches."""
+    h = sol.hierarchy
+    nd = h.nodes
+    pt = h.patches
+    n = nd.n
+    emitters = np.unique(links.emit[links.emit >= 0])
+    kind = nd.kind[emitters]
+    elem = emitters[(kind != CLUSTER) & np.any(nd.exitance[emitters] > 0, axis=1)]
+    clusters = emitters[kind == CLUSTER]
+    emitting = np.nonzero(np.any(pt.exitance > 0, axis=1))[0]
+    lo = np.searchsorted(emitting, nd.patch_lo[clusters])
+    hi = np.searchsorted(emitting, nd.patch_hi[clusters])
+    small = (hi - lo > 0) & (hi - lo <= MAX_CLUSTER_POLYGONS)
+    clusters, lo, hi = clusters[small], lo[small], hi[small]
+    members = [emitting[x:y] for x, y in zip(lo, hi)]
+    patches = np.unique(np.concatenate([nd.patch[elem]] + members)) if len(elem) or members else np.zeros(0, np.int64)
+    prow = np.full(len(pt), -1, dtype=np.int64)
+    prow[patches] = np.arange(len(patches))
+    whole = np.zeros(n, dtype=np.int8)
+    whole[elem] = h.patch_node[nd.patch[elem]] == elem
+    parts = elem[whole[elem] == 0]
+    cen = pt.centroid()[patches]
+    verts = np.concatenate([pt.verts[patches], nd.verts[parts]])
+    nverts = np.concatenate([pt.nverts[patches], nd.nverts[parts]]).astype(np.int64)
+    normal = np.concatenate([pt.normal[patches], nd.normal[parts]])
+    centre = np.concatenate([cen, nd.centre[parts]])
+    exitance = np.concatenate([pt.exitance[patches], nd.exitance[parts]])
+    elem_row = np.full(n, -1, dtype=np.int64)
+    elem_row[elem] = prow[nd.patch[elem]]
+    elem_row[parts] = len(patches) + np.arange(len(parts))
+    patch_row = np.full(n, -1, dtype=np.int64)
+    patch_row[elem] = prow[nd.patch[elem]]
+    slot = np.full(n, -1, dtype=np.int64)
+    slot[clusters] = np.arange(len(clusters))
+    poff = np.concatenate([[0], np.cumsum([len(m) for m in members])]).astype(np.int64)
+    plist = prow[np.concatenate(members)] if members else np.zeros(0, np.int64)
+    conv = np.zeros(len(verts), dtype=np.int8)
+    tex = sol.textures
+    if tex is not None and len(tex):
+        for cl in tex.links:
+            if cl.emit < 0:
+                continue
+            if nd.kind[cl.emit] == CLUSTER:
+                src = np.arange(nd.patch_lo[cl.emit], nd.patch_hi[cl.emit])
+            else:
+                src = np.array([nd.patch[cl.emit]])
+            r = prow[src]
+            conv[r[r >= 0]] = 1
+    ok = np.zeros(n, dtype=bool)
+    ok[elem] = True
+    ok[clusters] = True
+    gatherable = links.vis != VIS_DEFERRED
+    em = links.emit >= 0
+    gatherable[em] &= ok[links.emit[em]]
+    c = np.ascontiguousarray
+    return EmitterTables(c(verts), nverts, c(normal), c(centre), c(exitance), elem_row, patch_row, whole, slot,
+                         poff, c(plist, dtype=np.int64), conv), gatherable
+
+
+# ---------------------------------------------------------------------------- kernels
+@njit(cache=True, inline="always")
+def _hash01(a, b, c):
+    """A uniform float in [0,1) from three integers (splitmix64 of their mix)."""
+    z = np.uint64(a) * np.uint64(0x9E3779B97F4A7C15) ^ np.uint64(b) * np.uint64(0xBF58476D1CE4E5B9) \
+        ^ np.uint64(c) * np.uint64(0x94D049BB133111EB)
+    z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+    z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+    z = z ^ (z >> np.uint64(31))
+    return float(z >> np.uint64(11)) * (1.0 / 9007199254740992.0)
+
+
+@njit(cache=True, inline="always")
+def _polygon(r, full, fill, i, y, n, buf, pverts, pnv, pnormal, pcentre, pexit, h_out, g, g_w, g_ref):
+    """Polygon row ``r`` seen from point ``i``: proven visible, its light is added to
+    ``h_out[i]`` (when not ``fill``); else it is a group (written at row ``g`` when ``fill``).
+    Returns 1 for a group, else 0."""
+    ce = pcentre[r]
+    ne = pnormal[r]
+    if (y[0] - ce[0]) * ne[0] + (y[1] - ce[1]) * ne[1] + (y[2] - ce[2]) * ne[2] <= 0.0:
+        return 0
+    f = point_polygon_buf(y, n, pverts[r], pnv[r], buf)
+    if f <= 0.0:
+        return 0
+    if full:
+        if not fill:
+            for ch in range(3):
+                h_out[i, ch] += f * pexit[r, ch]
+        return 0
+    if fill:
+        for ch in range(3):
+            g_w[g, ch] = f * pexit[r, ch]
+        g_ref[g] = r
+    return 1
+
+
+@njit(cache=True)
+def _walk(i, fill, x, nrm, leaf, parent, loff, lemit, lvis, elem_row, patch_row, whole, slot, poff, plist,
+          conv, pverts, pnv, pnormal, pcentre, pexit, ddir, dirr, h_out, g0, g_w, g_ref):
+    """The links of point ``i``'s leaf and its ancestors. The links to parts of one emitting
+    patch partition it (one link covers each pair of points), so their exact form factors sum to
+    the patch's: such parts are merged into one polygon per patch (visible for certain only when
+    every part was). Proven-visible light is added to ``h_out[i]`` (when not ``fill``); with
+    ``fill`` each partly visible polygon or directional light is written as a group from row
+    ``g0``: its unoccluded irradiance ``g_w`` and ``g_ref`` (polygon row, or -1-d for directional
+    light d). Returns the number of groups."""
+    ng = 0
+    y = x[i]
+    n = nrm[i]
+    node = leaf[i]
+    buf = np.empty((8, 3))
+    merged = np.empty(MERGED_PATCHES, np.int64)
+    merged_full = np.empty(MERGED_PATCHES, np.bool_)
+    n_merged = 0
+    while node >= 0:
+        for li in range(loff[node], loff[node + 1]):
+            e = lemit[li]
+            full = lvis[li] == 2
+            if e < 0:
+                d = -e - 1
+                c = -(n[0] * ddir[d, 0] + n[1] * ddir[d, 1] + n[2] * ddir[d, 2])
+                if c <= 0.0:
+                    continue
+                if full:
+                    if not fill:
+                        for ch in range(3):
+                            h_out[i, ch] += c * dirr[d, ch]
+                    continue
+                if fill:
+                    for ch in range(3):
+                        g_w[g0 + ng, ch] = c * dirr[d, ch]
+                    g_ref[g0 + ng] = -1 - d
+                ng += 1
+                continue
+            r = elem_row[e]
+            if r < 0:
+                sl = slot[e]
+                if sl >= 0:          # a cluster covers its patches whole
+                    for k in range(poff[sl], poff[sl + 1]):
+                        ng += _polygon(plist[k], full, fill, i, y, n, buf, pverts, pnv, pnormal, pcentre, pexit,
+                                       h_out, g0 + ng, g_w, g_ref)
+                continue
+            pr = patch_row[e]
+            if whole[e] == 0 and conv[pr] == 0:
+                j = 0
+                while j < n_merged and merged[j] != pr:
+                    j += 1
+                if j < n_merged:
+                    merged_full[j] = merged_full[j] and full
+                    continue
+                if n_merged < MERGED_PATCHES:
+                    merged[n_merged] = pr
+                    merged_full[n_merged] = full
+                    n_merged += 1
+                    continue
+            ng += _polygon(r, full, fill, i, y, n, buf, pverts, pnv, pnormal, pcentre, pexit, h_out, g0 + ng,
+                           g_w, g_ref)
+        node = parent[node]
+    for j in range(n_merged):
+        ng += _polygon(merged[j], merged_full[j], fill, i, y, n, buf, pverts, pnv, pnormal, pcentre, pexit, h_out,
+                       g0 + ng, g_w, g_ref)
+    return ng
+
+
+@njit(cache=True, parallel=True)
+def _count(x, nrm, leaf, parent, loff, lemit, lvis, elem_row, patch_row, whole, slot, poff, plist, conv, pverts,
+           pnv, pnormal, pcentre, pexit, ddir, dirr, h_out):
+    """Groups per point; adds the proven-visible light to ``h_out``."""
+    k = x.shape[0]
+    groups = np.zeros(k, np.int64)
+    d2 = np.zeros((1, 3))
+    di = np.zeros(1, np.int64)
+    for i in prange(k):
+        groups[i] = _walk(i, False, x, nrm, leaf, parent, loff, lemit, lvis, elem_row, patch_row, whole, slot,
+                          poff, plist, conv, pverts, pnv, pnormal, pcentre, pexit, ddir, dirr, h_out, 0, d2, di)
+    return groups
+
+
+@njit(cache=True, parallel=True)
+def _groups(x, nrm, leaf, parent, loff, lemit, lvis, elem_row, patch_row, whole, slot, poff, plist, conv, pverts,
+            pnv, pnormal, pcentre, pexit, ddir, dirr, gstart, g_w, g_ref):
+    d2 = np.zeros((1, 3))
+    for i in prange(x.shape[0]):
+        _walk(i, True, x, nrm, leaf, parent, loff, lemit, lvis, elem_row, patch_row, whole, slot, poff, plist,
+              conv, pverts, pnv, pnormal, pcentre, pexit, ddir, dirr, d2, gstart[i], g_w, g_ref)
+
+
+@njit(cache=True, parallel=True)
+def _rays(x, nrm, g_point, g_ref, g_m, r0, pverts, pnv, pnormal, ddir, dhalf, seed, gidx, far, eps,
+          origins, targets, kern):
+    """``g_m[g]`` rays for group ``g`` from its point (offset by ``eps`` along the normal) to
+    stratified points of its polygon (a rotated golden-ratio lattice, seeded per point), or in
+    its directional light's cone; ``kern``: each ray's point-to-point kernel weight."""
+    for g in prange(g_point.shape[0]):
+        m = g_m[g]
+        if m == 0:
+            continue
+        i = g_point[g]
+        y = x[i]
+        n = nrm[i]
+        o0 = y[0] + n[0] * eps
+        o1 = y[1] + n[1] * eps
+        o2 = y[2] + n[2] * eps
+        ja = _hash01(seed, gidx + i, 2 * g + 1)
+        jb = _hash01(seed, gidx + i, 2 * g + 2)
+        ref = g_ref[g]
+        for s in range(m):
+            r = r0[g] + s
+            a = (s + ja) / m
+            b = (s * 0.6180339887498949 + jb) % 1.0
+            origins[r, 0], origins[r, 1], origins[r, 2] = o0, o1, o2
+            if ref < 0:
+                d = -1 - ref
+                wx, wy, wz = -ddir[d, 0], -ddir[d, 1], -ddir[d, 2]
+                if abs(wx) > 0.9:
+                    ax, ay, az = 0.0, 1.0, 0.0
+                else:
+                    ax, ay, az = 1.0, 0.0, 0.0
+                ux, uy, uz = ay * wz - az * wy, az * wx - ax * wz, ax * wy - ay * wx
+                ul = math.sqrt(ux * ux + uy * uy + uz * uz)
+                ux, uy, uz = ux / ul, uy / ul, uz / ul
+                vx, vy, vz = wy * uz - wz * uy, wz * ux - wx * uz, wx * uy - wy * ux
+                ct = 1.0 - a * (1.0 - math.cos(dhalf[d]))
+                st = math.sqrt(max(0.0, 1.0 - ct * ct))
+                cp, sp = math.cos(2.0 * math.pi * b), math.sin(2.0 * math.pi * b)
+                targets[r, 0] = o0 + (wx * ct + (ux * cp + vx * sp) * st) * far
+                targets[r, 1] = o1 + (wy * ct + (uy * cp + vy * sp) * st) * far
+                targets[r, 2] = o2 + (wz * ct + (uz * cp + vz * sp) * st) * far
+                kern[r] = 1.0
+                continue
+            v = pverts[ref]
+            ne = pnormal[ref]
+            if pnv[ref] == 4:
+                c0, c1, c2, c3 = (1 - a) * (1 - b), a * (1 - b), a * b, (1 - a) * b
+                tx = c0 * v[0, 0] + c1 * v[1, 0] + c2 * v[2, 0] + c3 * v[3, 0]
+                ty = c0 * v[0, 1] + c1 * v[1, 1] + c2 * v[2, 1] + c3 * v[3, 1]
+                tz = c0 * v[0, 2] + c1 * v[1, 2] + c2 * v[2, 2] + c3 * v[3, 2]
+            else:
+                sa = math.sqrt(a)
+                c0, c1, c2 = 1.0 - sa, sa * (1.0 - b), sa * b
+                tx = c0 * v[0, 0] + c1 * v[1, 0] + c2 * v[2, 0]
+                ty = c0 * v[0, 1] + c1 * v[1, 1] + c2 * v[2, 1]
+                tz = c0 * v[0, 2] + c1 * v[1, 2] + c2 * v[2, 2]
+            dx, dy, dz = tx - y[0], ty - y[1], tz - y[2]
+            r2 = dx * dx + dy * dy + dz * dz
+            w = 0.0
+            cx = dx * n[0] + dy * n[1] + dz * n[2]
+            cy = -(dx * ne[0] + dy * ne[1] + dz * ne[2])
+            if r2 > 0.0 and cx > 0.0 and cy > 0.0:
+                w = cx * cy / (r2 * r2)
+            targets[r, 0], targets[r, 1], targets[r, 2] = tx, ty, tz
+            kern[r] = w
+
+
+@njit(cache=True, parallel=True)
+def _allocate(gstart, wl, k, seed, gidx):
+    """Rays per group: each point's ``k`` rays placed systematically along the cumulative
+    unoccluded light of its groups (one seeded offset per point), so a group gets about
+    ``k`` times its share and the point exactly ``k``."""
+    n = gstart.shape[0] - 1
+    m = np.zeros(wl.shape[0], np.int64)
+    for i in prange(n):
+        a, b = gstart[i], gstart[i + 1]
+        if b <= a:
+            continue
+        total = 0.0
+        for g in range(a, b):
+            total += wl[g]
+        if total <= 0.0:
+            continue
+        step = total / k
+        pos = _hash01(seed, gidx + i, 7919) * step
+        cum = 0.0
+        for g in range(a, b):
+            cum += wl[g]
+            while pos < cum and pos < total:
+                m[g] += 1
+                pos += step
+    return m
+
+
+@njit(cache=True, parallel=True)
+def _visible_share(g_m, r0, blocked, kern):
+    """Per group: the kernel-weighted share of its rays that reach the emitter (0 without
+    rays)."""
+    k = g_m.shape[0]
+    out = np.zeros(k)
+    for g in prange(k):
+        m = g_m[g]
+        if m == 0:
+            continue
+        tot = 0.0
+        vis = 0.0
+        cnt = 0
+        for r in range(r0[g], r0[g] + m):
+            tot += kern[r]
+            if not blocked[r]:
+                vis += kern[r]
+                cnt += 1
+        out[g] = vis / tot if tot > 0.0 else cnt / m
+    return out
+
+
+# ---------------------------------------------------------------------------- driver
+@dataclass
+class FinalGather:
+    """What one solution needs to gather at points (built once per bake)."""
+
+    sol: object
+    smooth_links: object          # Solution with only the gathered links' direct light
+    tables: tuple
+    half_angle: np.ndarray        # (d,) rad: the directional lights' cones
+    rays_per_point: int
+    seed: int
+    stats: GatherStats
+
+
+def prepare_gather(sol, rays_per_point: int, seed: int = 1) -> FinalGather | None:
+    """The gather's tables for ``sol``; None when it does not apply (links carry indirect
+    light, or there are no links)."""
+    from ..solve.solver import direct_light
+
+    indirect = getattr(sol.stats, "indirect", None) or {}
+    lk = sol.links
+    if indirect.get("method") != "rays" or len(lk) == 0:
+        return None
+    h = sol.hierarchy
+    nd = h.nodes
+    n = nd.n
+    et, gatherable = _emitter_tables(sol, lk)
+    stats = GatherStats(links_gathered=int(gatherable.sum()),
+                        links_kept_smooth=int((~gatherable & (lk.vis != VIS_DEFERRED)).sum()))
+    g = lk.take(gatherable)
+    order = np.argsort(g.recv, kind="stable")
+    loff = np.zeros(n + 1, dtype=np.int64)
+    np.add.at(loff, g.recv + 1, 1)
+    loff = np.cumsum(loff)
+    lemit = np.ascontiguousarray(g.emit[order], dtype=np.int64)
+    lvis = np.ascontiguousarray(np.where(g.vis[order] == VIS_FULL, 2, 1), dtype=np.int64)
+    dl = sol.prepared.directional
+    nd_dir = len(dl)
+    ddir = np.ascontiguousarray(np.asarray(dl.direction, dtype=np.float64).reshape(-1, 3)) if nd_dir else np.zeros((1, 3))
+    dirr = np.ascontiguousarray(np.asarray(dl.irradiance, dtype=np.float64).reshape(-1, 3)) if nd_dir else np.zeros((1, 3))
+    dhalf = np.ascontiguousarray(np.asarray(dl.half_angle, dtype=np.float64).reshape(-1)) if nd_dir else np.zeros(1)
+    tables = (np.ascontiguousarray(nd.parent[:n], dtype=np.int64), loff, lemit, lvis, et.elem_row, et.patch_row,
+              et.whole, et.slot, et.poff, et.plist, et.conv_source, et.verts, et.nverts, et.normal, et.centre,
+              et.exitance, ddir, dirr)
+    # The gathered links' smooth field, shaded with the solution's own corner sharing (so that
+    # subtracting it removes exactly their share of the solution's field).
+    sol.corner_index()
+    smooth = direct_light(replace(sol, links=g, textures=None))
+    stats.rays_per_point = int(rays_per_point)
+    return FinalGather(sol, smooth, tables, dhalf, int(rays_per_point), seed, stats)
+
+
+def _shadow_rays(fg: FinalGather, rays, x, nn, g_point, g_ref, gstart, wl, k, gidx, far, eps):
+    """``k`` shadow rays per point over its groups (weights ``wl``); returns per group the factor
+    on its unoccluded light, (W / k) m_g V_g / w_g (W the point's unoccluded light of these
+    groups, m_g the group's rays, V_g the share of them that reach it), and the rays cast."""
+    g_m = _allocate(gstart, wl, k, fg.seed, gidx)
+    r0 = np.concatenate([[0], np.cumsum(g_m)])
+    nr = int(r0[-1])
+    origins = np.zeros((nr, 3))
+    targets = np.zeros((nr, 3))
+    kern = np.zeros(nr)
+    t = fg.tables
+    _rays(x, nn, g_point, g_ref, g_m, r0[:-1], t[11], t[12], t[13], t[16], fg.half_angle, fg.seed, gidx, far, eps,
+          origins, targets, kern)
+    blocked = rays.occluded(origins, targets) if nr else np.zeros(0, dtype=bool)
+    vis = _visible_share(g_m, r0[:-1], blocked, kern)
+    n_pts = len(gstart) - 1
+    total = np.bincount(g_point, weights=wl, minlength=n_pts)
+    factor = np.where(wl > 0, total[g_point] / k * g_m * vis / np.maximum(wl, 1e-300), 0.0)
+    return factor, nr
+
+
+def gather_correction(fg: FinalGather, face_ids: np.ndarray, barycentrics: np.ndarray,
+                      back: np.ndarray, rays) -> np.ndarray:
+    """(k,3) W/m^2 to add to the solution's irradiance at the points: the gathered direct
+    irradiance of the links minus their smooth field. ``rays``: a RayScene of the scene."""
+    t0 = time.perf_counter()
+    sol = fg.sol
+    h = sol.hierarchy
+    nd = h.nodes
+    sc = sol.prepared.scene
+    tri = np.asarray(face_ids, dtype=np.int64)
+    bary = np.asarray(barycentrics, dtype=np.float64).reshape(-1, 3)
+    node, param = sol.locate(tri, bary, back)
+    world = np.einsum("ij,ijk->ik", bary, sc.positions[sc.triangles[tri]])
+    normal = np.ascontiguousarray(nd.normal[node])
+    rho = nd.rho[node]
+    smooth_b = fg.smooth_links._smooth(node, param)
+    fg.stats.seconds_smooth += time.perf_counter() - t0
+    with np.errstate(invalid="ignore", divide="ignore"):
+        h_smooth = np.where(rho > 0, (smooth_b - nd.exitance[node]) / np.where(rho > 0, rho, 1.0), 0.0)
+    gathered = np.zeros((len(tri), 3))
+    diag = h.diagonal_m or 1.0
+    eps, far = 2e-5 * diag, 4.0 * diag
+    lum = np.array([0.2126, 0.7152, 0.0722])
+    for a in range(0, len(tri), CHUNK_POINTS):
+        b = min(a + CHUNK_POINTS, len(tri))
+        x = np.ascontiguousarray(world[a:b])
+        nn = normal[a:b]
+        lf = np.ascontiguousarray(node[a:b])
+        h_out = np.zeros((b - a, 3))
+        t1 = time.perf_counter()
+        groups = _count(x, nn, lf, *fg.tables, h_out)
+        gstart = np.concatenate([[0], np.cumsum(groups)])
+        ng = int(gstart[-1])
+        g_w = np.zeros((ng, 3))
+        g_ref = np.zeros(ng, np.int64)
+        _groups(x, nn, lf, *fg.tables, gstart[:-1], g_w, g_ref)
+        g_point = np.repeat(np.arange(b - a), groups)
+        wl = g_w @ lum
+        t2 = time.perf_counter()
+        fg.stats.seconds_links += t2 - t1
+        factor, nr = _shadow_rays(fg, rays, x, nn, g_point, g_ref, gstart, wl, fg.rays_per_point, a, far, eps)
+        for ch in range(3):
+            h_out[:, ch] += np.bincount(g_point, weights=factor * g_w[:, ch], minlength=b - a)
+        fg.stats.seconds_shadow_rays += time.perf_counter() - t2
+        gathered[a:b] = h_out
+        fg.stats.point_links += ng
+        fg.stats.rays += nr
+    fg.stats.points += len(tri)
+    fg.stats.seconds += time.perf_counter() - t0
+    out = gathered - h_smooth
+    out[rho <= 0] = 0.0
+    return out
