@@ -129,3 +129,48 @@ def test_evaluate_is_the_leaf_value_at_centroids():
     node, _ = sol.locate(tri, bary)
     assert np.array_equal(node, leaves)
     assert np.allclose(sol.evaluate(tri, bary, smooth=False), sol.b[leaves])
+
+
+def _bvh_by_recursion(items, centroids, is_object):
+    """The median-split tree written as the plain recursion (the definition)."""
+    from texvis_bake.prepare.hierarchy import LEAF_ITEMS, _Tree
+
+    if len(items) <= LEAF_ITEMS:
+        return _Tree(list(items), is_object)
+    groups = [np.arange(len(items))]
+    for _ in range(3):
+        nxt = []
+        for g in groups:
+            if len(g) <= 1:
+                nxt.append(g)
+                continue
+            c = centroids[g]
+            axis = int(np.argmax(c.max(axis=0) - c.min(axis=0)))
+            order = g[np.argsort(c[:, axis], kind="stable")]
+            nxt.extend([order[: len(order) // 2], order[len(order) // 2:]])
+        groups = nxt
+    children = []
+    for g in groups:
+        if len(g) == 1:
+            children.append(items[int(g[0])])
+        elif len(g):
+            children.append(_bvh_by_recursion([items[int(i)] for i in g], centroids[g], is_object))
+    return _Tree(children, is_object)
+
+
+def _shape(t):
+    from texvis_bake.prepare.hierarchy import _Tree
+
+    return [_shape(c) for c in t.children] if isinstance(t, _Tree) else t
+
+
+@pytest.mark.parametrize("n, ties", [(9, False), (1000, False), (5000, True)])
+def test_array_bvh_builds_the_tree_of_the_recursion(n, ties):
+    from texvis_bake.prepare.hierarchy import _bvh
+
+    rng = np.random.default_rng(n)
+    cen = rng.random((n, 3)) * [4.0, 1.0, 2.0]
+    if ties:                                  # many equal coordinates: the stable order decides
+        cen = np.round(cen * 3) / 3
+    items = list(range(100, 100 + n))
+    assert _shape(_bvh(items, cen, True)) == _shape(_bvh_by_recursion(items, cen, True))

@@ -15,6 +15,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 
 from .directions import projected_area
 from .elements import child_polygons, element_samples, polygon_centroid_area
@@ -173,32 +174,93 @@ class _Tree:
 
 
 def _bvh(items: list, centroids: np.ndarray, is_object: bool) -> "_Tree":
-    """Median-split tree over ``items`` (patch ids or subtrees), up to 8 children per node."""
+    """Median-split tree over ``items`` (patch ids or subtrees), up to 8 children per node: a
+    node's items are split three times in two at the median of their widest centroid axis
+    (stable order), a group of one item is that item, larger groups become child nodes."""
     if len(items) <= LEAF_ITEMS:
         return _Tree(list(items), is_object)
-    groups = [np.arange(len(items))]
-    for _ in range(3):  # three binary splits -> up to 8 groups
-        nxt = []
-        for g in groups:
-            if len(g) <= 1:
-                nxt.append(g)
-                continue
-            c = centroids[g]
-            ext = c.max(axis=0) - c.min(axis=0)
-            axis = int(np.argmax(ext))
-            order = g[np.argsort(c[:, axis], kind="stable")]
-            half = len(order) // 2
-            nxt.extend([order[:half], order[half:]])
-        groups = nxt
-    children = []
-    for g in groups:
-        if len(g) == 0:
+    _, start, count, entries, n_nodes = _bvh_arrays(np.ascontiguousarray(centroids, dtype=np.float64), LEAF_ITEMS)
+    # Children entries >= 0 are items (perm rows), < 0 are nodes -(id+1); build bottom-up
+    # (a node's children have larger ids).
+    trees: list = [None] * n_nodes
+    for node in range(n_nodes - 1, -1, -1):
+        kids = []
+        for v in entries[start[node]:start[node] + count[node]]:
+            kids.append(items[int(v)] if v >= 0 else trees[-int(v) - 1])
+        trees[node] = _Tree(kids, is_object)
+    return trees[0]
+
+
+@njit(cache=True)
+def _bvh_arrays(cent, leaf_items):
+    """The tree of :func:`_bvh` as arrays: node ``k``'s children are
+    ``entries[start[k]:start[k] + count[k]]`` (an item index >= 0, or a child node -(id+1)).
+    Every node's items are a contiguous range of a working permutation, sorted in place."""
+    m = cent.shape[0]
+    perm = np.arange(m)
+    lo = np.empty(m, np.int64)          # item range of each node
+    hi = np.empty(m, np.int64)
+    start = np.empty(m, np.int64)
+    count = np.zeros(m, np.int64)
+    entries = np.empty(2 * m + 8, np.int64)
+    n_nodes = 1
+    lo[0], hi[0] = 0, m
+    n_entries = 0
+    gl = np.empty(8, np.int64)
+    gh = np.empty(8, np.int64)
+    for node in range(m):
+        if node >= n_nodes:
+            break
+        a, b = lo[node], hi[node]
+        start[node] = n_entries
+        if b - a <= leaf_items:             # a leaf node: its items, in their order
+            for j in range(a, b):
+                entries[n_entries] = perm[j]
+                n_entries += 1
+            count[node] = b - a
             continue
-        if len(g) == 1:
-            children.append(items[int(g[0])])
-        else:
-            children.append(_bvh([items[int(i)] for i in g], centroids[g], is_object))
-    return _Tree(children, is_object)
+        ng = 1
+        gl[0], gh[0] = a, b
+        for _ in range(3):
+            nl = np.empty(8, np.int64)
+            nh = np.empty(8, np.int64)
+            k = 0
+            for j in range(ng):
+                s, e = gl[j], gh[j]
+                if e - s <= 1:
+                    nl[k], nh[k] = s, e
+                    k += 1
+                    continue
+                c = cent[perm[s:e]]
+                axis = 0
+                best = -1.0
+                for ax in range(3):
+                    ext = c[:, ax].max() - c[:, ax].min()
+                    if ext > best:
+                        best = ext
+                        axis = ax
+                order = np.argsort(c[:, axis], kind="mergesort")
+                perm[s:e] = perm[s:e][order]
+                half = (e - s) // 2
+                nl[k], nh[k] = s, s + half
+                nl[k + 1], nh[k + 1] = s + half, e
+                k += 2
+            ng = k
+            gl[:ng] = nl[:ng]
+            gh[:ng] = nh[:ng]
+        for j in range(ng):
+            s, e = gl[j], gh[j]
+            if e - s == 0:
+                continue
+            if e - s == 1:
+                entries[n_entries] = perm[s]
+            else:
+                lo[n_nodes], hi[n_nodes] = s, e
+                entries[n_entries] = -(n_nodes + 1)
+                n_nodes += 1
+            n_entries += 1
+        count[node] = n_entries - start[node]
+    return perm, start, count, entries, n_nodes
 
 
 def build_hierarchy(patches: Patches, light_directions: np.ndarray | None = None) -> Hierarchy:
