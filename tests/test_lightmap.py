@@ -102,6 +102,18 @@ def test_cli_writes_exr_and_png(tmp_path, samples_dir):
     assert not (tmp_path / "p.usda").exists()
 
 
+def test_cli_turns_the_final_gather_off_and_the_report_says_so(tmp_path, samples_dir):
+    import json
+
+    from texvis_bake.cli import main
+
+    rc = main(["bake", str(samples_dir / "occluder_floor.usda"), "-o", str(tmp_path / "o.usda"), "--no-final-gather",
+               "--texels-per-m", "16", "--report", str(tmp_path / "r.json"), "-q"])
+    assert rc == 0
+    gathered = json.loads((tmp_path / "r.json").read_text())["lightmap"]["final_gather"]
+    assert gathered == {"used": False, "why": "turned off (final_gather = false)"}
+
+
 def test_compiled_leaf_descent_matches_the_array_descent(cornell):
     """Solution.locate walks to the leaves with a compiled kernel; the array version
     (prepare.elements.descend, level by level) must find the same leaves and parameters."""

@@ -25,7 +25,9 @@ def _add_params(parser: argparse.ArgumentParser, cls: type, group_title: str) ->
         help_text = f"{doc} [{unit}] (default: {shown})" if unit else f"{doc} (default: {shown})"
         help_text = help_text.replace("%", "%%")
         if base is bool:
-            group.add_argument(flag, dest=f"{cls.__name__}.{name}", action="store_true", default=None,
+            # On by default: --NAME / --no-NAME; off by default: a plain switch.
+            action = argparse.BooleanOptionalAction if default is True else "store_true"
+            group.add_argument(flag, dest=f"{cls.__name__}.{name}", action=action, default=None,
                                help=help_text)
         else:
             group.add_argument(flag, dest=f"{cls.__name__}.{name}", type=base, default=None,
