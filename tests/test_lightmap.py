@@ -145,20 +145,24 @@ def test_compiled_leaf_descent_matches_the_array_descent(cornell):
 def test_unwrapping_many_times_does_not_crash_xatlas():
     """Several meshes in one xatlas atlas segfaulted at random (two 12-triangle boxes within
     150-300 repeats); objects are unwrapped one atlas each. 300 repeats of a room with a box,
-    each mesh's charts in meters (a unit box's faces keep their 1 m^2)."""
+    in one worker as a bake runs them (xatlas has also been seen to sit idle inside
+    ``Atlas.generate``: the worker is then killed and the call run once more), each mesh's
+    charts in meters (a unit box's faces keep their 1 m^2)."""
     import trimesh
 
-    from texvis_bake.bake.atlas import object_charts
+    from texvis_bake.bake.xatlas_jobs import XatlasWorkers
 
     room = trimesh.creation.box(extents=(4.0, 4.0, 4.0))
     block = trimesh.creation.box(extents=(1.0, 1.0, 1.0))
     meshes = [(np.asarray(m.vertices, dtype=np.float64), np.asarray(m.faces, dtype=np.uint32))
               for m in (room, block)]
-    for _ in range(300):
-        charts = object_charts(meshes)
-    e1, e2 = charts[1][:, 1] - charts[1][:, 0], charts[1][:, 2] - charts[1][:, 0]
-    area = 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]).sum()
-    assert abs(area - 6.0) < 0.06, area
+    workers = XatlasWorkers(workers=1)
+    charts = workers.charts(meshes * 300)
+    assert len(charts) == 600 and workers.retries <= 1
+    for c in charts[1::2]:
+        e1, e2 = c[:, 1] - c[:, 0], c[:, 2] - c[:, 0]
+        area = 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]).sum()
+        assert abs(area - 6.0) < 0.06, area
 
 
 def _floor_and_rod():

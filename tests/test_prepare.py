@@ -131,9 +131,14 @@ def test_evaluate_is_the_leaf_value_at_centroids():
     assert np.allclose(sol.evaluate(tri, bary, smooth=False), sol.b[leaves])
 
 
+class _Tree:
+    def __init__(self, children, is_object):
+        self.children, self.is_object = children, is_object
+
+
 def _bvh_by_recursion(items, centroids, is_object):
     """The median-split tree written as the plain recursion (the definition)."""
-    from texvis_bake.prepare.hierarchy import LEAF_ITEMS, _Tree
+    from texvis_bake.prepare.hierarchy import LEAF_ITEMS
 
     if len(items) <= LEAF_ITEMS:
         return _Tree(list(items), is_object)
@@ -158,19 +163,62 @@ def _bvh_by_recursion(items, centroids, is_object):
     return _Tree(children, is_object)
 
 
-def _shape(t):
-    from texvis_bake.prepare.hierarchy import _Tree
-
-    return [_shape(c) for c in t.children] if isinstance(t, _Tree) else t
+def _tables_by_recursion(cen, comp):
+    """The cluster tree's tables by the definition: a tree per connected piece, one over the
+    pieces, patches numbered depth-first, nodes breadth-first."""
+    order = np.argsort(comp, kind="stable")
+    pieces = np.split(order, np.nonzero(np.diff(comp[order]))[0] + 1)
+    top, top_cen = [], []
+    for piece in pieces:
+        top.append(int(piece[0]) if len(piece) == 1 else _bvh_by_recursion([int(i) for i in piece], cen[piece], True))
+        top_cen.append(cen[piece].sum(axis=0) / len(piece))
+    root = _bvh_by_recursion(top, np.asarray(top_cen), False)
+    dfs, stack = [], [root]
+    while stack:
+        t = stack.pop()
+        if isinstance(t, _Tree):
+            stack.extend(reversed(t.children))
+        else:
+            dfs.append(t)
+    new_id = np.empty(len(cen), np.int64)
+    new_id[dfs] = np.arange(len(cen))
+    queue, rows = [root], [(1, -1, 0, -1, False)]
+    first, count = [], []
+    for head, t in enumerate(queue):       # the queue grows while it is read
+        if not isinstance(t, _Tree):
+            first.append(-1)
+            count.append(0)
+            continue
+        first.append(len(queue))
+        count.append(len(t.children))
+        for c in t.children:
+            queue.append(c)
+            tree = isinstance(c, _Tree)
+            rows.append((1 if tree else 0, head, rows[head][2] + 1, -1 if tree else int(new_id[c]),
+                         c.is_object if tree else False))
+    kind, parent, depth, patch_of, is_obj = (np.array(col) for col in zip(*rows))
+    return dfs, kind, parent, depth, patch_of, is_obj, first, count
 
 
 @pytest.mark.parametrize("n, ties", [(9, False), (1000, False), (5000, True)])
 def test_array_bvh_builds_the_tree_of_the_recursion(n, ties):
-    from texvis_bake.prepare.hierarchy import _bvh
+    from texvis_bake.prepare.hierarchy import LEAF_ITEMS, _cluster_tree
 
     rng = np.random.default_rng(n)
     cen = rng.random((n, 3)) * [4.0, 1.0, 2.0]
     if ties:                                  # many equal coordinates: the stable order decides
         cen = np.round(cen * 3) / 3
-    items = list(range(100, 100 + n))
-    assert _shape(_bvh(items, cen, True)) == _shape(_bvh_by_recursion(items, cen, True))
+    # Pieces of every size: single patches, small pieces, large ones (their ids interleaved).
+    kind = rng.integers(0, 3, n)
+    comp = np.where(kind == 0, np.arange(n) + 2 * n,                 # pieces of one patch
+                    np.where(kind == 1, rng.integers(0, n // 5 + 1, n),  # about 1.7 patches
+                             rng.integers(0, n // 40 + 1, n) + n))        # about 13 patches
+    comp = np.searchsorted(np.unique(comp), comp).astype(np.int64)
+    sizes = np.bincount(comp)
+    assert (sizes == 1).any() and ((sizes > 1) & (sizes <= 8)).any() and (n < 100 or (sizes > 8).any())
+    order = np.argsort(comp, kind="stable")
+    bounds = np.concatenate([[0], np.nonzero(np.diff(comp[order]))[0] + 1, [n]]).astype(np.int64)
+    got = _cluster_tree(cen, order, bounds, LEAF_ITEMS)
+    want = _tables_by_recursion(cen, comp)
+    for g, w in zip(got, want):
+        assert np.array_equal(np.asarray(g), np.asarray(w))

@@ -21,10 +21,29 @@ def projected_area(patch_lo: np.ndarray, patch_hi: np.ndarray, normal: np.ndarra
                    area: np.ndarray) -> np.ndarray:
     """(k,26): area-weighted mean of max(0, n . w_d) over the patches [lo, hi) of each node."""
     facing = np.maximum(normal @ DIRS.T, 0.0) * area[:, None]       # (p,26)
-    cum = np.concatenate([np.zeros((1, N_DIRS)), np.cumsum(facing, axis=0)])
-    cum_a = np.concatenate([[0.0], np.cumsum(area)])
-    tot = np.maximum(cum_a[patch_hi] - cum_a[patch_lo], 1e-300)
-    return (cum[patch_hi] - cum[patch_lo]) / tot[:, None]
+    out = np.empty((len(patch_lo), N_DIRS))
+    _range_means(facing, np.ascontiguousarray(area, dtype=np.float64), np.asarray(patch_lo, np.int64),
+                 np.asarray(patch_hi, np.int64), out)
+    return out
+
+
+@njit(cache=True)
+def _range_means(facing, area, lo, hi, out):
+    """out[r] = sum(facing[lo:hi]) / sum(area[lo:hi]) by differences of running sums (the
+    running sums in place of ``facing``)."""
+    p = facing.shape[0]
+    cum_a = np.zeros(p + 1)
+    for i in range(p):
+        cum_a[i + 1] = cum_a[i] + area[i]
+        if i:
+            for d in range(facing.shape[1]):
+                facing[i, d] += facing[i - 1, d]
+    for r in range(lo.shape[0]):
+        tot = max(cum_a[hi[r]] - cum_a[lo[r]], 1e-300)
+        for d in range(facing.shape[1]):
+            a = facing[hi[r] - 1, d] if hi[r] > 0 else 0.0
+            b = facing[lo[r] - 1, d] if lo[r] > 0 else 0.0
+            out[r, d] = (a - b) / tot
 
 
 @njit(cache=True, inline="always")

@@ -11,7 +11,7 @@ area: the midpoint rule on the next level of the quadtree.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 QUAD_CHILD_UV = np.array([[0.0, 0.0], [0.5, 0.0], [0.5, 0.5], [0.0, 0.5]])  # lower-left corners
 
@@ -62,10 +62,77 @@ def polygon_centroid_area(poly: np.ndarray, nverts: np.ndarray) -> tuple[np.ndar
 
 def element_samples(verts: np.ndarray, nverts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Sample points (k,4,3) and weights (k,4) summing to 1 for polygons (k,4,3)."""
-    kids = child_polygons(verts, nverts)
-    cen, area = polygon_centroid_area(kids, nverts[:, None])
-    w = area / np.maximum(area.sum(axis=1, keepdims=True), 1e-300)
+    _, _, cen, w = element_geometry(verts, nverts)
     return cen, w
+
+
+def element_geometry(verts: np.ndarray, nverts: np.ndarray):
+    """(centre (k,3), area (k,) m^2, samples (k,4,3), sample weights (k,4)) of polygons (k,4,3):
+    :func:`polygon_centroid_area` of each polygon and :func:`element_samples`, in one pass
+    (the same arithmetic as those array functions, so the same bits)."""
+    k = len(verts)
+    centre, area = np.empty((k, 3)), np.empty(k)
+    samples, weights = np.empty((k, 4, 3)), np.empty((k, 4))
+    if k:
+        _element_geometry(np.ascontiguousarray(verts, dtype=np.float64), np.ascontiguousarray(nverts),
+                          centre, area, samples, weights)
+    return centre, area, samples, weights
+
+
+@njit(cache=True, inline="always")
+def _centroid_area(a, b, c, d, is_quad, cen):
+    """polygon_centroid_area of one polygon (a,b,c[,d]) into ``cen`` (3,); returns the area."""
+    e0, e1, e2 = b[0] - a[0], b[1] - a[1], b[2] - a[2]
+    f0, f1, f2 = c[0] - a[0], c[1] - a[1], c[2] - a[2]
+    x, y, z = e1 * f2 - e2 * f1, e2 * f0 - e0 * f2, e0 * f1 - e1 * f0
+    area1 = 0.5 * np.sqrt(x * x + y * y + z * z)
+    area2 = 0.0
+    if is_quad:
+        g0, g1, g2 = d[0] - a[0], d[1] - a[1], d[2] - a[2]
+        x, y, z = f1 * g2 - f2 * g1, f2 * g0 - f0 * g2, f0 * g1 - f1 * g0
+        area2 = 0.5 * np.sqrt(x * x + y * y + z * z)
+    tot = area1 + area2
+    inv = max(tot, 1e-300)
+    for j in range(3):
+        c1 = (a[j] + b[j] + c[j]) / 3.0
+        c2 = (a[j] + c[j] + d[j]) / 3.0
+        cen[j] = (c1 * area1 + c2 * area2) / inv
+    return tot
+
+
+@njit(cache=True, parallel=True)
+def _element_geometry(verts, nverts, centre, area, samples, weights):
+    for i in prange(verts.shape[0]):
+        v = verts[i]
+        quad = nverts[i] == 4
+        area[i] = _centroid_area(v[0], v[1], v[2], v[3], quad, centre[i])
+        kid = np.empty((4, 4, 3))
+        if quad:
+            for ci in range(4):
+                u0, w0 = QUAD_CHILD_UV[ci, 0], QUAD_CHILD_UV[ci, 1]
+                for j in range(4):
+                    u = u0 + (0.5 if j == 1 or j == 2 else 0.0)
+                    w = w0 + (0.5 if j >= 2 else 0.0)
+                    for x in range(3):
+                        kid[ci, j, x] = ((1 - u) * (1 - w) * v[0, x] + u * (1 - w) * v[1, x] + u * w * v[2, x]
+                                         + (1 - u) * w * v[3, x])
+        else:
+            for x in range(3):
+                a, b, c = v[0, x], v[1, x], v[2, x]
+                mab, mbc, mca = 0.5 * (a + b), 0.5 * (b + c), 0.5 * (c + a)
+                kid[0, 0, x], kid[0, 1, x], kid[0, 2, x] = a, mab, mca
+                kid[1, 0, x], kid[1, 1, x], kid[1, 2, x] = mab, b, mbc
+                kid[2, 0, x], kid[2, 1, x], kid[2, 2, x] = mca, mbc, c
+                kid[3, 0, x], kid[3, 1, x], kid[3, 2, x] = mbc, mca, mab
+                for ci in range(4):
+                    kid[ci, 3, x] = kid[ci, 2, x]
+        tot = 0.0
+        for ci in range(4):
+            weights[i, ci] = _centroid_area(kid[ci, 0], kid[ci, 1], kid[ci, 2], kid[ci, 3], quad, samples[i, ci])
+            tot += weights[i, ci]
+        inv = max(tot, 1e-300)
+        for ci in range(4):
+            weights[i, ci] = weights[i, ci] / inv
 
 
 def descend(nverts: np.ndarray, param: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -108,40 +175,44 @@ def descend_to_leaves(node, param, n_children, first_child, nverts):
     ``param`` (k,3) in place with the same child numbering as :func:`descend` (compiled: the
     lightmap locates every texel this way)."""
     for i in range(node.shape[0]):
-        n = node[i]
-        a, b, c = param[i, 0], param[i, 1], param[i, 2]
-        while n_children[n] > 0:
-            if nverts[n] == 4:
-                iu = a >= 0.5
-                iw = b >= 0.5
-                if not iw:
-                    k = 1 if iu else 0
-                else:
-                    k = 2 if iu else 3
-                a = min(max(2 * a - (1.0 if iu else 0.0), 0.0), 1.0)
-                b = min(max(2 * b - (1.0 if iw else 0.0), 0.0), 1.0)
-                c = 0.0
+        node[i], param[i, 0], param[i, 1], param[i, 2] = descend_one(
+            node[i], param[i, 0], param[i, 1], param[i, 2], n_children, first_child, nverts)
+
+
+@njit(cache=True, inline="always")
+def descend_one(n, a, b, c, n_children, first_child, nverts):
+    """One point of :func:`descend_to_leaves`: (leaf, its parameters a, b, c)."""
+    while n_children[n] > 0:
+        if nverts[n] == 4:
+            iu = a >= 0.5
+            iw = b >= 0.5
+            if not iw:
+                k = 1 if iu else 0
             else:
-                if a >= 0.5:
-                    k = 0
-                    r0, r1, r2 = 2 * a - 1, 2 * b, 2 * c
-                elif b >= 0.5:
-                    k = 1
-                    r0, r1, r2 = 2 * a, 2 * b - 1, 2 * c
-                elif c >= 0.5:
-                    k = 2
-                    r0, r1, r2 = 2 * a, 2 * b, 2 * c - 1
-                else:
-                    k = 3
-                    r0, r1, r2 = 1 - 2 * a, 1 - 2 * b, 1 - 2 * c
-                r0 = min(max(r0, 0.0), 1.0)
-                r1 = min(max(r1, 0.0), 1.0)
-                r2 = min(max(r2, 0.0), 1.0)
-                t = max(r0 + r1 + r2, 1e-300)
-                a, b, c = r0 / t, r1 / t, r2 / t
-            n = first_child[n] + k
-        node[i] = n
-        param[i, 0], param[i, 1], param[i, 2] = a, b, c
+                k = 2 if iu else 3
+            a = min(max(2 * a - (1.0 if iu else 0.0), 0.0), 1.0)
+            b = min(max(2 * b - (1.0 if iw else 0.0), 0.0), 1.0)
+            c = 0.0
+        else:
+            if a >= 0.5:
+                k = 0
+                r0, r1, r2 = 2 * a - 1, 2 * b, 2 * c
+            elif b >= 0.5:
+                k = 1
+                r0, r1, r2 = 2 * a, 2 * b - 1, 2 * c
+            elif c >= 0.5:
+                k = 2
+                r0, r1, r2 = 2 * a, 2 * b, 2 * c - 1
+            else:
+                k = 3
+                r0, r1, r2 = 1 - 2 * a, 1 - 2 * b, 1 - 2 * c
+            r0 = min(max(r0, 0.0), 1.0)
+            r1 = min(max(r1, 0.0), 1.0)
+            r2 = min(max(r2, 0.0), 1.0)
+            t = max(r0 + r1 + r2, 1e-300)
+            a, b, c = r0 / t, r1 / t, r2 / t
+        n = first_child[n] + k
+    return n, a, b, c
 
 
 def quad_inverse_bilinear(v: np.ndarray, points: np.ndarray) -> np.ndarray:
@@ -157,36 +228,41 @@ def _inverse_bilinear(v, points):
     k = points.shape[0]
     out = np.empty((k, 2))
     for i in range(k):
-        u = 0.5
-        w = 0.5
-        for _ in range(12):
-            du0 = (1 - w) * (v[i, 1, 0] - v[i, 0, 0]) + w * (v[i, 2, 0] - v[i, 3, 0])
-            du1 = (1 - w) * (v[i, 1, 1] - v[i, 0, 1]) + w * (v[i, 2, 1] - v[i, 3, 1])
-            du2 = (1 - w) * (v[i, 1, 2] - v[i, 0, 2]) + w * (v[i, 2, 2] - v[i, 3, 2])
-            dw0 = (1 - u) * (v[i, 3, 0] - v[i, 0, 0]) + u * (v[i, 2, 0] - v[i, 1, 0])
-            dw1 = (1 - u) * (v[i, 3, 1] - v[i, 0, 1]) + u * (v[i, 2, 1] - v[i, 1, 1])
-            dw2 = (1 - u) * (v[i, 3, 2] - v[i, 0, 2]) + u * (v[i, 2, 2] - v[i, 1, 2])
-            a = (1 - u) * (1 - w)
-            b = u * (1 - w)
-            c = u * w
-            d = (1 - u) * w
-            r0 = points[i, 0] - (a * v[i, 0, 0] + b * v[i, 1, 0] + c * v[i, 2, 0] + d * v[i, 3, 0])
-            r1 = points[i, 1] - (a * v[i, 0, 1] + b * v[i, 1, 1] + c * v[i, 2, 1] + d * v[i, 3, 1])
-            r2 = points[i, 2] - (a * v[i, 0, 2] + b * v[i, 1, 2] + c * v[i, 2, 2] + d * v[i, 3, 2])
-            a11 = du0 * du0 + du1 * du1 + du2 * du2
-            a12 = du0 * dw0 + du1 * dw1 + du2 * dw2
-            a22 = dw0 * dw0 + dw1 * dw1 + dw2 * dw2
-            b1 = du0 * r0 + du1 * r1 + du2 * r2
-            b2 = dw0 * r0 + dw1 * r1 + dw2 * r2
-            det = a11 * a22 - a12 * a12
-            if abs(det) < 1e-300:
-                det = 1e-300
-            su = (a22 * b1 - a12 * b2) / det
-            sw = (a11 * b2 - a12 * b1) / det
-            u += su
-            w += sw
-            if abs(su) < 1e-13 and abs(sw) < 1e-13:
-                break
-        out[i, 0] = min(max(u, 0.0), 1.0)
-        out[i, 1] = min(max(w, 0.0), 1.0)
+        out[i, 0], out[i, 1] = inverse_bilinear_one(v[i], points[i, 0], points[i, 1], points[i, 2])
     return out
+
+
+@njit(cache=True, inline="always")
+def inverse_bilinear_one(q, p0, p1, p2):
+    """(u, w) of the point (p0, p1, p2) in the convex planar quad ``q`` (4,3)."""
+    u = 0.5
+    w = 0.5
+    for _ in range(12):
+        du0 = (1 - w) * (q[1, 0] - q[0, 0]) + w * (q[2, 0] - q[3, 0])
+        du1 = (1 - w) * (q[1, 1] - q[0, 1]) + w * (q[2, 1] - q[3, 1])
+        du2 = (1 - w) * (q[1, 2] - q[0, 2]) + w * (q[2, 2] - q[3, 2])
+        dw0 = (1 - u) * (q[3, 0] - q[0, 0]) + u * (q[2, 0] - q[1, 0])
+        dw1 = (1 - u) * (q[3, 1] - q[0, 1]) + u * (q[2, 1] - q[1, 1])
+        dw2 = (1 - u) * (q[3, 2] - q[0, 2]) + u * (q[2, 2] - q[1, 2])
+        a = (1 - u) * (1 - w)
+        b = u * (1 - w)
+        c = u * w
+        d = (1 - u) * w
+        r0 = p0 - (a * q[0, 0] + b * q[1, 0] + c * q[2, 0] + d * q[3, 0])
+        r1 = p1 - (a * q[0, 1] + b * q[1, 1] + c * q[2, 1] + d * q[3, 1])
+        r2 = p2 - (a * q[0, 2] + b * q[1, 2] + c * q[2, 2] + d * q[3, 2])
+        a11 = du0 * du0 + du1 * du1 + du2 * du2
+        a12 = du0 * dw0 + du1 * dw1 + du2 * dw2
+        a22 = dw0 * dw0 + dw1 * dw1 + dw2 * dw2
+        b1 = du0 * r0 + du1 * r1 + du2 * r2
+        b2 = dw0 * r0 + dw1 * r1 + dw2 * r2
+        det = a11 * a22 - a12 * a12
+        if abs(det) < 1e-300:
+            det = 1e-300
+        su = (a22 * b1 - a12 * b2) / det
+        sw = (a11 * b2 - a12 * b1) / det
+        u += su
+        w += sw
+        if abs(su) < 1e-13 and abs(sw) < 1e-13:
+            break
+    return min(max(u, 0.0), 1.0), min(max(w, 0.0), 1.0)

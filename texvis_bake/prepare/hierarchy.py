@@ -18,7 +18,7 @@ import numpy as np
 from numba import njit
 
 from .directions import projected_area
-from .elements import child_polygons, element_samples, polygon_centroid_area
+from .elements import child_polygons, element_geometry
 from .patches import Patches, polygon_area_normal
 
 LEAF_ITEMS = 8
@@ -52,6 +52,11 @@ _FIELDS = {  # name: (trailing shape, dtype, fill)
 }
 
 
+def _filled(shape: tuple, fill, dtype) -> np.ndarray:
+    # Zero-filled tables come from calloc: their pages cost nothing until first written.
+    return np.zeros(shape, dtype) if fill == 0 else np.full(shape, fill, dtype=dtype)
+
+
 class Nodes:
     """Growable structure-of-arrays node table; ``n`` rows are valid. Units: m, m^2, W/m^2."""
 
@@ -59,7 +64,7 @@ class Nodes:
         self.n = 0
         self._cap = max(int(capacity), 16)
         for name, (shape, dtype, fill) in _FIELDS.items():
-            setattr(self, name, np.full((self._cap,) + shape, fill, dtype=dtype))
+            setattr(self, name, _filled((self._cap,) + shape, fill, dtype))
 
     def allocate(self, k: int) -> np.ndarray:
         """Ids of ``k`` new rows (filled with defaults)."""
@@ -68,7 +73,7 @@ class Nodes:
             cap = max(need, int(self._cap * 1.6))
             for name, (shape, dtype, fill) in _FIELDS.items():
                 old = getattr(self, name)
-                new = np.full((cap,) + shape, fill, dtype=dtype)
+                new = _filled((cap,) + shape, fill, dtype)
                 new[: self.n] = old[: self.n]
                 setattr(self, name, new)
             self._cap = cap
@@ -151,7 +156,7 @@ class Hierarchy:
 def _set_element_geometry(nd: Nodes, ids: np.ndarray, normal: np.ndarray | None = None) -> None:
     v = nd.verts[ids]
     nv = nd.nverts[ids]
-    cen, area = polygon_centroid_area(v, nv)
+    cen, area, s, w = element_geometry(v, nv)
     if normal is None:
         _, normal = polygon_area_normal(v, nv)
     nd.area[ids] = area
@@ -159,36 +164,9 @@ def _set_element_geometry(nd: Nodes, ids: np.ndarray, normal: np.ndarray | None 
     nd.normal[ids] = normal
     nd.lo[ids] = v.min(axis=1)
     nd.hi[ids] = v.max(axis=1)
-    s, w = element_samples(v, nv)
     nd.samples[ids] = s
     nd.sample_w[ids] = w
     nd.sample_n[ids] = normal[:, None, :]
-
-
-class _Tree:
-    __slots__ = ("children", "is_object")
-
-    def __init__(self, children: list, is_object: bool = False):
-        self.children = children
-        self.is_object = is_object
-
-
-def _bvh(items: list, centroids: np.ndarray, is_object: bool) -> "_Tree":
-    """Median-split tree over ``items`` (patch ids or subtrees), up to 8 children per node: a
-    node's items are split three times in two at the median of their widest centroid axis
-    (stable order), a group of one item is that item, larger groups become child nodes."""
-    if len(items) <= LEAF_ITEMS:
-        return _Tree(list(items), is_object)
-    _, start, count, entries, n_nodes = _bvh_arrays(np.ascontiguousarray(centroids, dtype=np.float64), LEAF_ITEMS)
-    # Children entries >= 0 are items (perm rows), < 0 are nodes -(id+1); build bottom-up
-    # (a node's children have larger ids).
-    trees: list = [None] * n_nodes
-    for node in range(n_nodes - 1, -1, -1):
-        kids = []
-        for v in entries[start[node]:start[node] + count[node]]:
-            kids.append(items[int(v)] if v >= 0 else trees[-int(v) - 1])
-        trees[node] = _Tree(kids, is_object)
-    return trees[0]
 
 
 @njit(cache=True)
@@ -263,69 +241,146 @@ def _bvh_arrays(cent, leaf_items):
     return perm, start, count, entries, n_nodes
 
 
+@njit(cache=True)
+def _cluster_tree(cen, order, bounds, leaf_items):
+    """The cluster tree over patches as breadth-first node tables (see :func:`build_hierarchy`).
+
+    ``cen`` (p,3) patch centroids; ``order`` (p,) patches sorted by connected piece, piece ``i``
+    being ``order[bounds[i]:bounds[i + 1]]``. Level 1 is a median-split tree (:func:`_bvh_arrays`)
+    over each piece (``is_object``); level 2 one over the pieces' mean centroids, a piece of one
+    patch standing as that patch. Returns ``(dfs_order, kind, parent, depth, patch_of,
+    is_object, first_child, n_children)``: patches in depth-first order, then the nodes numbered
+    breadth-first (children contiguous), ``patch_of`` in depth-first patch ids."""
+    p = cen.shape[0]
+    n_pieces = bounds.shape[0] - 1
+    cap = p + n_pieces + 2
+    t_start = np.empty(cap, np.int64)        # tree nodes: children t_entries[start:start+count]
+    t_count = np.zeros(cap, np.int64)
+    t_obj = np.zeros(cap, np.bool_)
+    t_entries = np.empty(2 * cap + 16, np.int64)   # >= 0 a patch, < 0 a tree node -(id+1)
+    n_t = 0
+    n_e = 0
+    top = np.empty(n_pieces, np.int64)
+    top_cen = np.zeros((n_pieces, 3))
+    for i in range(n_pieces):
+        a, b = bounds[i], bounds[i + 1]
+        piece = order[a:b]
+        for j in range(b - a):
+            top_cen[i] += cen[piece[j]]
+        top_cen[i] /= max(b - a, 1)
+        if b - a == 1:
+            top[i] = piece[0]
+            continue
+        if b - a <= leaf_items:
+            t_start[n_t] = n_e
+            t_count[n_t] = b - a
+            t_obj[n_t] = True
+            for j in range(b - a):
+                t_entries[n_e] = piece[j]
+                n_e += 1
+            top[i] = -(n_t + 1)
+            n_t += 1
+            continue
+        _, start, count, entries, n = _bvh_arrays(cen[piece], leaf_items)
+        for k in range(n):
+            t_start[n_t + k] = n_e
+            t_count[n_t + k] = count[k]
+            t_obj[n_t + k] = True
+            for j in range(start[k], start[k] + count[k]):
+                v = entries[j]
+                t_entries[n_e] = piece[v] if v >= 0 else -(n_t + (-v - 1) + 1)
+                n_e += 1
+        top[i] = -(n_t + 1)
+        n_t += n
+    root = n_t
+    if n_pieces <= leaf_items:
+        t_start[n_t] = n_e
+        t_count[n_t] = n_pieces
+        for j in range(n_pieces):
+            t_entries[n_e] = top[j]
+            n_e += 1
+        n_t += 1
+    else:
+        _, start, count, entries, n = _bvh_arrays(top_cen, leaf_items)
+        for k in range(n):
+            t_start[n_t + k] = n_e
+            t_count[n_t + k] = count[k]
+            for j in range(start[k], start[k] + count[k]):
+                v = entries[j]
+                t_entries[n_e] = top[v] if v >= 0 else -(n_t + (-v - 1) + 1)
+                n_e += 1
+        n_t += n
+    # Depth-first patch order.
+    dfs = np.empty(p, np.int64)
+    stack = np.empty(n_e + 1, np.int64)
+    stack[0] = -(root + 1)
+    sp = 1
+    nd = 0
+    while sp > 0:
+        sp -= 1
+        c = stack[sp]
+        if c >= 0:
+            dfs[nd] = c
+            nd += 1
+        else:
+            t = -c - 1
+            for j in range(t_start[t] + t_count[t] - 1, t_start[t] - 1, -1):
+                stack[sp] = t_entries[j]
+                sp += 1
+    new_id = np.empty(p, np.int64)
+    for i in range(p):
+        new_id[dfs[i]] = i
+    # Breadth-first node numbering.
+    m = n_t + p
+    queue = np.empty(m, np.int64)
+    kind = np.empty(m, np.int8)
+    parent = np.empty(m, np.int64)
+    depth = np.empty(m, np.int32)
+    patch_of = np.empty(m, np.int64)
+    is_obj = np.zeros(m, np.bool_)
+    first_child = np.empty(m, np.int64)
+    n_children = np.zeros(m, np.int32)
+    queue[0] = -(root + 1)
+    kind[0], parent[0], depth[0], patch_of[0], is_obj[0] = 1, -1, 0, -1, t_obj[root]
+    tail = 1
+    for head in range(m):
+        if head >= tail:
+            break
+        c = queue[head]
+        if c >= 0:
+            first_child[head] = -1
+            continue
+        t = -c - 1
+        first_child[head] = tail
+        n_children[head] = t_count[t]
+        for j in range(t_start[t], t_start[t] + t_count[t]):
+            e = t_entries[j]
+            queue[tail] = e
+            parent[tail] = head
+            depth[tail] = depth[head] + 1
+            if e < 0:
+                kind[tail], patch_of[tail], is_obj[tail] = 1, -1, t_obj[-e - 1]
+            else:
+                kind[tail], patch_of[tail] = 0, new_id[e]
+            tail += 1
+    return (dfs, kind[:tail], parent[:tail], depth[:tail], patch_of[:tail], is_obj[:tail],
+            first_child[:tail], n_children[:tail])
+
+
 def build_hierarchy(patches: Patches, light_directions: np.ndarray | None = None) -> Hierarchy:
     """Cluster tree over the patches (connected object pieces first) and the node table.
     ``light_directions`` (k,3): travel directions of the directional lights (see
     :func:`receiving_patches`)."""
     p = len(patches)
-    cen = patches.centroid()
-    # Level 1: each connected piece of an object.
+    cen = np.ascontiguousarray(patches.centroid(), dtype=np.float64)
+    # Level 1: each connected piece of an object; level 2: the pieces.
     comp = patches.component.astype(np.int64)  # twins share their front's component
     order = np.argsort(comp, kind="stable")
-    bounds = np.nonzero(np.diff(comp[order]))[0] + 1
-    pieces = np.split(order, bounds) if p else []
-    top_items: list = []
-    top_cen = []
-    for piece in pieces:
-        if len(piece) == 1:
-            top_items.append(int(piece[0]))
-        else:
-            top_items.append(_bvh([int(i) for i in piece], cen[piece], True))
-        top_cen.append(cen[piece].mean(axis=0) if len(piece) else np.zeros(3))
-    root_tree = _bvh(top_items, np.asarray(top_cen).reshape(-1, 3), False)
-    if not isinstance(root_tree, _Tree):
-        root_tree = _Tree([root_tree])
-
-    # Depth-first patch order.
-    dfs: list[int] = []
-    stack = [root_tree]
-    while stack:
-        t = stack.pop()
-        if isinstance(t, _Tree):
-            stack.extend(reversed(t.children))
-        else:
-            dfs.append(t)
-    dfs_order = np.asarray(dfs, dtype=np.int64)
+    bounds = np.concatenate([[0], np.nonzero(np.diff(comp[order]))[0] + 1, [p]]) if p else np.zeros(1, np.int64)
+    dfs_order, kinds, parents, depth, patch_of, is_obj, first_child, n_children = _cluster_tree(
+        cen, order, bounds.astype(np.int64), LEAF_ITEMS)
     patches = patches.permuted(dfs_order)
-    new_id = np.empty(p, dtype=np.int64)
-    new_id[dfs_order] = np.arange(p)
-
-    # Breadth-first node numbering (children contiguous).
-    queue = [root_tree]
-    kinds, parents, depth, patch_of, is_obj, child_start, child_count = [CLUSTER], [-1], [0], [-1], [root_tree.is_object], [], []
-    head = 0
-    while head < len(queue):
-        t = queue[head]
-        if isinstance(t, _Tree):
-            child_start.append(len(queue))
-            child_count.append(len(t.children))
-            for c in t.children:
-                queue.append(c)
-                parents.append(head)
-                depth.append(depth[head] + 1)
-                if isinstance(c, _Tree):
-                    kinds.append(CLUSTER)
-                    patch_of.append(-1)
-                    is_obj.append(c.is_object)
-                else:
-                    kinds.append(ELEMENT)
-                    patch_of.append(int(new_id[c]))
-                    is_obj.append(False)
-        else:
-            child_start.append(-1)
-            child_count.append(0)
-        head += 1
-    n0 = len(queue)
+    n0 = len(kinds)
     # Refinement adds few elements to a large scene (bathroom: 830k -> 890k nodes); the table
     # grows by 1.6x when needed, so the head room stays small (each node is ~530 bytes).
     nodes = Nodes(capacity=n0 + n0 // 4 + 1024)
@@ -336,8 +391,8 @@ def build_hierarchy(patches: Patches, light_directions: np.ndarray | None = None
     nodes.patch[:n0] = patch_of
     nodes.is_object[:n0] = is_obj
     kind = nodes.kind[:n0]
-    nodes.first_child[:n0] = np.where(kind == CLUSTER, child_start, -1)
-    nodes.n_children[:n0] = np.where(kind == CLUSTER, child_count, 0)
+    nodes.first_child[:n0] = first_child
+    nodes.n_children[:n0] = n_children
 
     elem = np.nonzero(kind == ELEMENT)[0]
     pid = nodes.patch[elem]

@@ -13,13 +13,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..prepare.elements import descend_to_leaves, quad_inverse_bilinear
+from numba import njit, prange
+
+from ..prepare.elements import descend_one, inverse_bilinear_one
 from ..prepare.hierarchy import CLUSTER, ELEMENT
 from .gather import corner_extrapolation
 
 CORNERS = corner_extrapolation()
 
-_BACK_QUAD = np.array([0, 3, 2, 1])
 _BACK_TRI = np.array([0, 2, 1, 3])
 
 
@@ -27,43 +28,66 @@ def locate_points(scene, h, face_ids: np.ndarray, barycentrics: np.ndarray,
                   back: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Leaf node (k,) int64 of hierarchy ``h`` containing each point on ``scene`` triangles
     ``face_ids`` (k,) at ``barycentrics`` (k,3), and the point's parameters in that leaf (k,3).
-    ``back`` (k,) picks the back side of double-sided triangles."""
+    ``back`` (k,) picks the back side of double-sided triangles (a triangle whose front side was
+    dropped as enclosed has only its back); a triangle with neither side gives node -1."""
     pt = h.patches
     nd = h.nodes
-    tri = np.asarray(face_ids, dtype=np.int64)
-    bary = np.asarray(barycentrics, dtype=np.float64).reshape(-1, 3)
-    patch = pt.tri_front[tri].copy()
-    corner = pt.tri_corner[tri].astype(np.int64)
-    # A triangle whose front side was dropped as enclosed has only its back.
-    b = patch < 0
-    if back is not None:
-        b |= np.asarray(back, dtype=bool)
-    b &= pt.tri_back[tri] >= 0
-    if np.any(b):
-        patch[b] = pt.tri_back[tri[b]]
-        quad_b = b & (pt.nverts[patch] == 4)
-        tri_b = b & (pt.nverts[patch] == 3)
-        corner[quad_b] = _BACK_QUAD[corner[quad_b]]
-        corner[tri_b] = _BACK_TRI[corner[tri_b]]
-    nv = pt.nverts[patch]
-    param = np.zeros((len(tri), 3))
-    t3 = nv == 3
-    if np.any(t3):
-        pb = np.zeros((int(t3.sum()), 4))
-        np.put_along_axis(pb, corner[t3], bary[t3], axis=1)
-        param[t3] = pb[:, :3]
-    q = ~t3
-    if np.any(q):
-        world = np.einsum("ij,ijk->ik", bary[q], scene.positions[scene.triangles[tri[q]]])
-        param[q, :2] = quad_inverse_bilinear(pt.verts[patch[q]], world)
-    node = h.patch_node[patch].astype(np.int64)
-    param = np.ascontiguousarray(param, dtype=np.float64)
     n = nd.n
-    descend_to_leaves(node, param, np.ascontiguousarray(nd.n_children[:n]),
-                      np.ascontiguousarray(nd.first_child[:n]).astype(np.int64),
-                      np.ascontiguousarray(nd.nverts[:n]))
+    tri = np.ascontiguousarray(face_ids, dtype=np.int64)
+    bary = np.ascontiguousarray(np.asarray(barycentrics, dtype=np.float64).reshape(-1, 3))
+    want_back = (np.zeros(len(tri), dtype=np.bool_) if back is None
+                 else np.ascontiguousarray(np.broadcast_to(np.asarray(back, dtype=np.bool_), (len(tri),))))
+    node = np.empty(len(tri), dtype=np.int64)
+    param = np.empty((len(tri), 3))
+    _locate(tri, bary, want_back, pt.tri_front, pt.tri_back, pt.tri_corner, pt.nverts, pt.verts,
+            scene.positions, scene.triangles, h.patch_node, nd.n_children[:n], nd.first_child[:n],
+            nd.nverts[:n], node, param)
     return node, param
 
+
+@njit(cache=True, parallel=True)
+def _locate(tri, bary, want_back, tri_front, tri_back, tri_corner, pt_nverts, pt_verts, positions,
+            triangles, patch_node, n_children, first_child, nverts, node, param):
+    for i in prange(tri.shape[0]):
+        node[i], param[i, 0], param[i, 1], param[i, 2] = locate_one(
+            tri[i], bary[i, 0], bary[i, 1], bary[i, 2], want_back[i], tri_front, tri_back, tri_corner,
+            pt_nverts, pt_verts, positions, triangles, patch_node, n_children, first_child, nverts)
+
+
+@njit(cache=True, inline="always")
+def locate_one(t, w0, w1, w2, want_back, tri_front, tri_back, tri_corner, pt_nverts, pt_verts, positions,
+               triangles, patch_node, n_children, first_child, nverts):
+    """One point of :func:`locate_points` (triangle ``t``, barycentrics w0..w2): its patch side,
+    its parameters in the patch (triangles: barycentrics by corner; quads: inverse bilinear of
+    the world point), then down the quadtree. Returns (leaf or -1, a, b, c)."""
+    patch = tri_front[t]
+    use_back = (patch < 0 or want_back) and tri_back[t] >= 0
+    if use_back:
+        patch = tri_back[t]
+    if patch < 0:
+        return -1, 0.0, 0.0, 0.0
+    if pt_nverts[patch] == 3:
+        a = b = c = 0.0                # barycentrics by the patch's corners
+        for j in range(3):
+            k = tri_corner[t, j]
+            if use_back:
+                k = _BACK_TRI[k]
+            wj = w0 if j == 0 else (w1 if j == 1 else w2)
+            if k == 0:
+                a = wj
+            elif k == 1:
+                b = wj
+            elif k == 2:
+                c = wj
+    else:
+        t0, t1, t2 = triangles[t, 0], triangles[t, 1], triangles[t, 2]
+        a, b = inverse_bilinear_one(
+            pt_verts[patch],
+            w0 * positions[t0, 0] + w1 * positions[t1, 0] + w2 * positions[t2, 0],
+            w0 * positions[t0, 1] + w1 * positions[t1, 1] + w2 * positions[t2, 1],
+            w0 * positions[t0, 2] + w1 * positions[t1, 2] + w2 * positions[t2, 2])
+        c = 0.0
+    return descend_one(patch_node[patch], a, b, c, n_children, first_child, nverts)
 
 @dataclass
 class Solution:

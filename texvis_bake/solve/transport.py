@@ -31,7 +31,7 @@ from numba import njit, prange
 from ..limits import Budget
 from ..prepare.hierarchy import ELEMENT
 from ..prepare.raytrace import hemisphere_rays
-from .solution import locate_points
+from .solution import locate_one
 
 # Rays are cast and located in chunks of about this many (origins, directions and hits: ~80 B each).
 CHUNK_RAYS = 1 << 21
@@ -134,27 +134,43 @@ def build_transport(prepared, k: int, seed: int, budget: Budget | None = None) -
     counts = np.zeros(len(receivers), dtype=np.int64)
     parts = []
     cast = 0
+    nn = nd.n_children[:n], nd.first_child[:n], nd.nverts[:n]
     for c0, m, d, (prim, _, u, v) in _cosine_ray_chunks(prepared, leaves[receivers], side, rng):
         cast += len(prim)
-        hit = np.nonzero(prim >= 0)[0]
-        tri = prim[hit]
-        back = np.einsum("ij,ij->i", tri_normal[tri], d[hit]) > 0
-        # The side a ray meets must reflect: a single-sided triangle seen from behind absorbs.
-        ok = np.where(back, pt.tri_back[tri], pt.tri_front[tri]) >= 0
-        hit, tri, back = hit[ok], tri[ok], back[ok]
-        bary = np.column_stack([1.0 - u[hit] - v[hit], u[hit], v[hit]])
-        node, _ = locate_points(scene, h, tri, bary, back)
-        target = row_of[node]
-        keep = target >= 0
+        target = np.empty(len(prim), dtype=np.int32)
+        _land(prim, u, v, d, tri_normal, row_of, pt.tri_front, pt.tri_back, pt.tri_corner, pt.nverts,
+              pt.verts, scene.positions, scene.triangles, h.patch_node, *nn, target)
+        keep = np.nonzero(target >= 0)[0]
         # Rays come out grouped by receiver, in order: a count per receiver makes the offsets.
-        counts[c0:c0 + m] += np.bincount(hit[keep] // k, minlength=m)
-        parts.append(target[keep].astype(np.int32))
+        counts[c0:c0 + m] += np.bincount(keep // k, minlength=m)
+        parts.append(target[keep])
         if budget is not None:
             budget.check("tracing indirect light")
     offsets = np.zeros(len(receivers) + 1, dtype=np.int64)
     np.cumsum(counts, out=offsets[1:])
     hit_leaf = np.concatenate(parts) if parts else np.zeros(0, dtype=np.int32)
     return RayTransport(leaves, receivers, offsets, hit_leaf, k, cast, time.perf_counter() - t0)
+
+
+@njit(cache=True, parallel=True)
+def _land(prim, u, v, d, tri_normal, row_of, tri_front, tri_back, tri_corner, pt_nverts, pt_verts,
+          positions, triangles, patch_node, n_children, first_child, nverts, target):
+    """Row in the leaf table of the leaf each ray (first hit ``prim``, ``u``, ``v``, direction
+    ``d``) lands on, or -1: no hit, or the side it meets does not reflect (a single-sided
+    triangle seen from behind absorbs)."""
+    for i in prange(prim.shape[0]):
+        t = prim[i]
+        target[i] = -1
+        if t < 0:
+            continue
+        back = tri_normal[t, 0] * d[i, 0] + tri_normal[t, 1] * d[i, 1] + tri_normal[t, 2] * d[i, 2] > 0
+        if (tri_back[t] if back else tri_front[t]) < 0:
+            continue
+        node, _, _, _ = locate_one(t, 1.0 - u[i] - v[i], u[i], v[i], back, tri_front, tri_back, tri_corner,
+                                   pt_nverts, pt_verts, positions, triangles, patch_node, n_children,
+                                   first_child, nverts)
+        if node >= 0:
+            target[i] = row_of[node]
 
 
 # Probe rays per leaf for the split test (4 x 4 strata) and most rounds of splitting.
