@@ -6,6 +6,8 @@ cornell_box.usda   The Cornell box (geometry from pablode/usd-assets "cornell-bo
                    Cornell's measured data), in centimeters (metersPerUnit 0.01, +Y up), with the
                    emissive ceiling quad replaced by a UsdLux RectLight of the same size and the
                    McGuire radiance (17, 12, 4). Each block is one connected mesh.
+empty_box.usda     The Cornell box's walls and light without the blocks: concave edges only
+                   (the sweep reads its error by distance to them).
 occluder_floor.usda  A 2 m floor, a 0.5 m square occluder 0.5 m above it and a 0.5 m RectLight at
                    1.5 m: one soft shadow with umbra and penumbra.
 office.usda        The furnished office of texvis_bake.bench.office (8 x 6 x 3 m, 11k triangles:
@@ -95,16 +97,17 @@ def _block(stage, path, footprint, height, material):
     return _mesh(stage, path, pts, faces, material, outward_from=centre)
 
 
-def cornell(path: Path) -> None:
-    root = "/cornell_box"
-    stage = _new_stage(path, "Cornell box (CC0 geometry: pablode/usd-assets cornell-box, "
+def cornell(path: Path, root: str = "/cornell_box", blocks: bool = True) -> None:
+    what = "Cornell box" if blocks else "The empty Cornell box (its walls, no blocks)"
+    stage = _new_stage(path, f"{what} (CC0 geometry: pablode/usd-assets cornell-box, "
                        "Cornell University measured data) lit by a UsdLux RectLight. Units: cm.", 0.01, root)
     mats = {k: _material(stage, root, k, v) for k, v in MATERIALS.items() if k != "grey"}
     centre = (27.8, 27.4, 27.96)
     for name, (mat, quad) in WALLS.items():
         _mesh(stage, f"{root}/{name}", quad, [(0, 1, 2, 3)], mats[mat], inward_to=centre)
-    _block(stage, f"{root}/short_block", *SHORT_BLOCK, mats["white"])
-    _block(stage, f"{root}/tall_block", *TALL_BLOCK, mats["white"])
+    if blocks:
+        _block(stage, f"{root}/short_block", *SHORT_BLOCK, mats["white"])
+        _block(stage, f"{root}/tall_block", *TALL_BLOCK, mats["white"])
     light = UsdLux.RectLight.Define(stage, f"{root}/light")
     light.CreateWidthAttr(13.0)      # x: 21.3 .. 34.3 cm
     light.CreateHeightAttr(10.5)     # z: 22.7 .. 33.2 cm
@@ -117,6 +120,10 @@ def cornell(path: Path) -> None:
     # Looking along +Z into the box.
     _camera(stage, f"{root}/camera", 35.0, (25.0, 25.0), (1.0, 1000.0), (27.8, 27.3, -80.0), "AddRotateYOp", 180.0)
     stage.GetRootLayer().Save()
+
+
+def empty_box(path: Path) -> None:
+    cornell(path, root="/empty_box", blocks=False)
 
 
 def occluder_floor(path: Path) -> None:
@@ -175,8 +182,8 @@ def office(path: Path) -> None:
 
 
 if __name__ == "__main__":
-    for fn, name in ((cornell, "cornell_box.usda"), (occluder_floor, "occluder_floor.usda"),
-                     (office, "office.usda")):
+    for fn, name in ((cornell, "cornell_box.usda"), (empty_box, "empty_box.usda"),
+                     (occluder_floor, "occluder_floor.usda"), (office, "office.usda")):
         out = HERE / name
         if out.exists():
             out.unlink()

@@ -79,8 +79,12 @@ def test_sweep_command_writes_table_csv_and_plot(samples_dir, tmp_path):
         assert float(r["seconds"]) > 0 and np.isfinite(float(r["rel_rmse"])) and int(r["links"]) > 0
         assert {"links_element_from_cluster", "convolution_links", "texture_max", "sub_blockers_mean",
                 "ffts"} <= set(r)
+        # The floor under a floating occluder has no concave edge: every point is in the last band.
+        assert int(r["band3_points"]) == 300 and int(r["band0_points"]) == 0
+        assert np.isfinite(float(r["mean_rel"])) and np.isfinite(float(r["band3_mean_rel"]))
     md = (out / "sweep.md").read_text()
     assert "| quality | method | seconds |" in md and md.count("\n| ") >= 5
+    assert "0-2.5% of diagonal" in md
     img = read_image(out / "sweep.png")
     assert img.shape[0] > 100 and img.std() > 0.01
     assert main(args) == 2                                 # existing files need --overwrite

@@ -5,7 +5,12 @@ All on luminance (Rec. 709) of radiosity B, W/m^2:
 * ``rel_rmse``   sqrt(mean (B - B_ref)^2) / mean B_ref over all points;
 * ``p95``        95th percentile of |B - B_ref| / display white;
 * ``mean_abs``   mean |B - B_ref| / display white;
-* ``penumbra``   mean |B - B_ref| / display white over the penumbra points only.
+* ``penumbra``   mean |B - B_ref| / display white over the penumbra points only;
+* ``mean_rel``   mean |B - B_ref| / max(B_ref, 1 % of display white) (``p95_rel`` its 95th
+  percentile; the floor keeps points in deep shadow from dominating);
+* ``bias``       sum B / sum B_ref - 1;
+* by band of distance to the nearest concave edge (:mod:`.edges`), when bands are given:
+  ``band{i}_mean_rel``, ``band{i}_bias``, ``band{i}_points``.
 
 ``lightmap_radiosity`` reads B at the points the way the asset delivers it: the lightmap texel
 (bilinear, at the point's lightmap coordinate) x albedo + emission.
@@ -40,14 +45,32 @@ def lightmap_radiosity(scene, lightmap, tri: np.ndarray, bary: np.ndarray) -> np
     return scene.tri_reflectance()[tri] * e + scene.tri_exitance()[tri]
 
 
-def error_figures(radiosity_w_m2: np.ndarray, ref, display_white_w_m2: float) -> dict:
+REL_FLOOR = 0.01    # of display white: the smallest reference value relative errors divide by
+
+
+def error_figures(radiosity_w_m2: np.ndarray, ref, display_white_w_m2: float,
+                  bands: np.ndarray | None = None) -> dict:
     b = luminance(radiosity_w_m2)
     r = luminance(ref.radiosity_w_m2)
     d = np.abs(b - r)
     pen = ref.penumbra
-    return {"rel_rmse": float(np.sqrt(np.mean((b - r) ** 2)) / max(float(np.mean(r)), 1e-300)),
+    rel = d / np.maximum(r, REL_FLOOR * display_white_w_m2)
+    out = {}
+    if bands is not None:
+        from .edges import BAND_NAMES
+
+        for i in range(len(BAND_NAMES)):
+            m = bands == i
+            out[f"band{i}_points"] = int(m.sum())
+            out[f"band{i}_mean_rel"] = float(rel[m].mean()) if m.any() else float("nan")
+            out[f"band{i}_bias"] = float(b[m].sum() / r[m].sum() - 1.0) if m.any() and r[m].sum() > 0 else float("nan")
+    return {"mean_rel": float(rel.mean()), "p95_rel": float(np.percentile(rel, 95)),
+            "bias": float(b.sum() / max(float(r.sum()), 1e-300) - 1.0), **out,
+            "rel_rmse": float(np.sqrt(np.mean((b - r) ** 2)) / max(float(np.mean(r)), 1e-300)),
             "p95": float(np.percentile(d, 95) / display_white_w_m2),
             "mean_abs": float(d.mean() / display_white_w_m2),
             "penumbra": float(d[pen].mean() / display_white_w_m2) if pen.any() else float("nan"),
             "penumbra_points": int(pen.sum()), "points": int(len(d)),
-            "reference_noise": float(np.mean(luminance(ref.stderr_w_m2)) / display_white_w_m2)}
+            "reference_noise": float(np.mean(luminance(ref.stderr_w_m2)) / display_white_w_m2),
+            "reference_noise_rel": float(np.mean(luminance(ref.stderr_w_m2)
+                                                 / np.maximum(r, REL_FLOOR * display_white_w_m2)))}

@@ -3,11 +3,12 @@
 For every quality (the one knob) and method (convolution links, plain hierarchical radiosity
 from the same refiner) the scene is solved and its lightmap baked in memory; the error is read
 through the lightmap at the reference points (:mod:`.metrics`). The time of a run is solve +
-lightmap (atlas packing + texels; the xatlas charts are computed once and cached, so they are not
-charged to any run). Written into DIR:
+lightmap (atlas packing + texels with the final gather, as a bake makes them; the xatlas charts
+are computed once and cached, so they are not charged to any run). Written into DIR:
 
 * ``sweep.csv``  one row per run, the seed's Fig. 15 columns included (links by kind,
-  convolution links, texture size and sub-blockers min/mean/max, FFTs);
+  convolution links, texture size and sub-blockers min/mean/max, FFTs), and the relative error
+  overall and by band of distance to the nearest concave edge (:mod:`.edges`);
 * ``sweep.md``   the same as a Markdown table, plus the time plain HR needs for each
   convolution run's penumbra error (log-log interpolation along the plain curve);
 * ``sweep.png``  error against time, log-log, one curve per method (penumbra error and
@@ -21,20 +22,24 @@ import platform
 import time
 from pathlib import Path
 
+import numpy as np
+
 from ..config import SolverConfig, quality_factor, quality_level
 from ..errors import ConfigError
+from .edges import BAND_NAMES, distance_bands, edge_distance
 from .metrics import error_figures, lightmap_radiosity
 from .reference import reference_set
 
 DEFAULT_QUALITIES = ("draft", "low", "medium", "high")
-COLUMNS = ["quality", "q", "method", "seconds", "solve_s", "lightmap_s", "rel_rmse", "p95", "mean_abs",
-           "penumbra", "elements", "links", "links_element_from_element", "links_element_from_cluster",
+COLUMNS = ["quality", "q", "method", "seconds", "solve_s", "lightmap_s", "mean_rel", "p95_rel", "bias",
+           *[f"band{i}_{k}" for i in range(4) for k in ("mean_rel", "bias", "points")],
+           "rel_rmse", "p95", "mean_abs", "penumbra", "elements", "links", "links_element_from_element", "links_element_from_cluster",
            "links_cluster_from_element", "links_cluster_from_cluster", "links_from_directional",
            "convolution_links", "texture_min", "texture_mean", "texture_max", "sub_blockers_min",
            "sub_blockers_mean", "sub_blockers_max", "ffts", "atlas", "texels_per_m"]
 
 
-def _run(scene, quality: str, convolution: bool, ref, mask, threads: int) -> dict:
+def _run(scene, quality: str, convolution: bool, ref, mask, threads: int, bands=None) -> dict:
     from ..prepare import prepare
     from ..solve.solver import solve
 
@@ -46,22 +51,29 @@ def _run(scene, quality: str, convolution: bool, ref, mask, threads: int) -> dic
         t0 = time.perf_counter()
         sol = solve(prepared, cfg)
         t_solve = time.perf_counter() - t0
-        return _measure(scene, sol, quality, convolution, ref, mask, threads, t_solve)
+        return _measure(scene, sol, quality, convolution, ref, mask, threads, t_solve, bands)
     finally:
         prepared.close()
 
 
-def _measure(scene, sol, quality, convolution, ref, mask, threads, t_solve) -> dict:
-    from ..bake.atlas import build_atlas
+def _measure(scene, sol, quality, convolution, ref, mask, threads, t_solve, bands=None) -> dict:
+    """The lightmap as a bake makes it at the default lightmap options (two-sided layout, final
+    gather), read at the reference points."""
+    from ..bake.final_gather import gather_rays, prepare_gather
     from ..bake.lightmap import auto_density, bake_lightmap
+    from ..bake.sides import lightmap_sides
+    from ..config import LightmapOptions
+    from ..pipeline import build_lightmap_atlas
 
+    opts = LightmapOptions()
     t1 = time.perf_counter()
     density = auto_density(scene, mask, side=int(round(1024 * math.sqrt(quality_factor(quality)))))
-    atlas = build_atlas(scene, density, 4096, 2, threads, mask)
-    lm = bake_lightmap(sol, atlas, mask)
+    atlas = build_lightmap_atlas(opts, threads, scene, mask, density, None, lightmap_sides(sol, mask))
+    gather = prepare_gather(sol, gather_rays(quality_factor(quality))) if opts.final_gather else None
+    lm = bake_lightmap(sol, atlas, mask, gather=gather)
     t_lm = time.perf_counter() - t1
     white = sol.params.display_white_w_m2
-    err = error_figures(lightmap_radiosity(scene, lm, ref.tri, ref.bary), ref, white)
+    err = error_figures(lightmap_radiosity(scene, lm, ref.tri, ref.bary), ref, white, bands)
     c = sol.counts()
     links = c["links"]
     tex = sol.textures.summary() if sol.textures is not None and len(sol.textures) else {}
@@ -77,6 +89,13 @@ def _measure(scene, sol, quality, convolution, ref, mask, threads, t_solve) -> d
             "sub_blockers_min": sb.get("min", ""), "sub_blockers_mean": sb.get("mean", ""),
             "sub_blockers_max": sb.get("max", ""), "ffts": int(tex.get("ffts", 0)),
             "atlas": f"{atlas.width}x{atlas.height}", "texels_per_m": atlas.texels_per_m, "display_white": white}
+
+
+def reference_bands(scene, ref) -> np.ndarray:
+    """(k,) int: band of each reference point's distance to the nearest concave edge."""
+    world = np.einsum("ij,ijk->ik", ref.bary, scene.positions[scene.triangles[ref.tri]])
+    dist = edge_distance(scene.triangle_vertices(), scene.triangle_normals(), world)
+    return distance_bands(dist, scene.diagonal())
 
 
 def plain_time_for(error: float, plain: list[dict], key: str = "penumbra") -> float | None:
@@ -110,6 +129,7 @@ def run_sweep(scene_path: str | Path, qualities=DEFAULT_QUALITIES, *, methods=("
                  f"({'cached' if ref.cached else f'{time.perf_counter() - t0:.1f} s'}), "
                  f"{int(ref.penumbra.sum())} in penumbra")
         mask = receiving_triangles(scene)
+        bands = reference_bands(scene, ref)
         # Warm-up: compiled kernels, and the xatlas charts (cached by mesh content, as in a re-bake).
         from ..bake.atlas import build_atlas
         from ..bake.lightmap import auto_density, bake_lightmap
@@ -119,9 +139,10 @@ def run_sweep(scene_path: str | Path, qualities=DEFAULT_QUALITIES, *, methods=("
         rows = []
         for q in qualities:
             for method in methods:
-                row = _run(scene, q, method == "convolution", ref, mask, threads)
+                row = _run(scene, q, method == "convolution", ref, mask, threads, bands)
                 rows.append(row)
-                progress(f"{q:>8s} {method:12s} {row['seconds']:7.2f} s  penumbra {row['penumbra']:.4f}  "
+                progress(f"{q:>8s} {method:12s} {row['seconds']:7.2f} s  mean rel. {row['mean_rel']:.4f}  "
+                         f"edge band {row['band0_mean_rel']:.4f}  penumbra {row['penumbra']:.4f}  "
                          f"rel RMSE {row['rel_rmse']:.4f}")
     finally:
         prepared.close()
@@ -136,6 +157,8 @@ def run_sweep(scene_path: str | Path, qualities=DEFAULT_QUALITIES, *, methods=("
             r["plain_solve_s_for_equal_penumbra"] = need_solve
             r["solve_ratio"] = need_solve / r["solve_s"] if need_solve else None
     return {"scene": str(scene_path), "triangles": int(scene.n_triangles), "points": points,
+            "band_points": [int((bands == i).sum()) for i in range(len(BAND_NAMES))],
+            "reference_noise_rel": rows[0]["reference_noise_rel"] if rows else None,
             "penumbra_points": int(ref.penumbra.sum()), "reference_samples": reference_samples,
             "reference_noise": rows[0]["reference_noise"] if rows else None,
             "machine": f"{platform.machine()}, {__import__('os').cpu_count()} cores, Python {platform.python_version()}",
@@ -148,6 +171,12 @@ def _fmt(v) -> str:
     if isinstance(v, int):
         return f"{v:,}"
     return str(v) if v is not None else ""
+
+
+def _pct(v, sign: bool = False) -> str:
+    if v is None or (isinstance(v, float) and math.isnan(v)):
+        return "–"
+    return f"{100 * v:+.1f} %" if sign else f"{100 * v:.1f} %"
 
 
 def write_csv(result: dict, path: Path) -> None:
@@ -177,10 +206,25 @@ def markdown(result: dict) -> str:
                  _fmt(r["convolution_links"]) if r["method"] == "convolution" else "–", tex, sub,
                  _fmt(r["ffts"]) if r["method"] == "convolution" else "–"]
         lines.append("| " + " | ".join(str(c) for c in cells) + " |")
-    lines += ["", "Time plain HR needs for each convolution run's penumbra error (log-log interpolation along "
-              "the plain curve), whole bake (solve + lightmap) and solve alone:", ""]
+    if "band_points" in result:
+        pts = ", ".join(f"{n} {c:,}" for n, c in zip(BAND_NAMES, result["band_points"]))
+        head = ["quality", "method", "seconds", "mean rel. err", "p95 rel. err", "bias",
+                *[f"{n} of diagonal" for n in BAND_NAMES]]
+        lines += ["", "Relative error |B - B_ref| / max(B_ref, 1 % of display white), read through the lightmap; "
+                  "by band of distance to the nearest concave edge or contact as a share of the scene diagonal, "
+                  f"mean relative error (bias) per band. Points per band: {pts}; the reference's own noise "
+                  f"{result['reference_noise_rel']:.4f} (mean relative standard error).", "",
+                  "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+        for r in result["rows"]:
+            cells = [r["quality"], r["method"], _fmt(r["seconds"]), _pct(r["mean_rel"]), _pct(r["p95_rel"]),
+                     _pct(r["bias"], sign=True)]
+            cells += [f"{_pct(r[f'band{i}_mean_rel'])} ({_pct(r[f'band{i}_bias'], sign=True)})"
+                      for i in range(len(BAND_NAMES))]
+            lines.append("| " + " | ".join(cells) + " |")
+    ratios = []
+    has_plain = any(r["method"] == "plain HR" for r in result["rows"])
     for r in result["rows"]:
-        if r["method"] != "convolution" or "ratio" not in r:
+        if not has_plain or r["method"] != "convolution" or "ratio" not in r or not r["penumbra"] >= 0:
             continue
         if r.get("ratio"):
             text = (f"- {r['quality']}: bake {r['plain_s_for_equal_penumbra']:.2f} s against {r['seconds']:.2f} s: "
@@ -188,9 +232,12 @@ def markdown(result: dict) -> str:
             if r.get("solve_ratio"):
                 text += (f"; solve {r['plain_solve_s_for_equal_penumbra']:.2f} s against {r['solve_s']:.2f} s: "
                          f"**{r['solve_ratio']:.1f}x**")
-            lines.append(text)
+            ratios.append(text)
         else:
-            lines.append(f"- {r['quality']}: no plain run of the sweep reached penumbra error {r['penumbra']:.4f}")
+            ratios.append(f"- {r['quality']}: no plain run of the sweep reached penumbra error {r['penumbra']:.4f}")
+    if ratios:
+        lines += ["", "Time plain HR needs for each convolution run's penumbra error (log-log interpolation along "
+                  "the plain curve), whole bake (solve + lightmap) and solve alone:", "", *ratios]
     return "\n".join(lines) + "\n"
 
 
@@ -213,7 +260,10 @@ def plot(result: dict, path: Path) -> None:
         ax.set_xlabel("time (s): solve + lightmap")
         ax.set_ylabel(label)
         ax.grid(True, which="both", alpha=0.3)
-        ax.legend()
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend()
+        else:                        # no penumbra points (a scene without shadows)
+            ax.text(0.5, 0.5, "no points", ha="center", va="center", transform=ax.transAxes)
     fig.suptitle(f"{Path(result['scene']).name}: error against time", fontsize=10)
     fig.tight_layout()
     fig.savefig(path)
