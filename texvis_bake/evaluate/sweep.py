@@ -56,21 +56,30 @@ def _run(scene, quality: str, convolution: bool, ref, mask, threads: int, bands=
         prepared.close()
 
 
-def _measure(scene, sol, quality, convolution, ref, mask, threads, t_solve, bands=None) -> dict:
-    """The lightmap as a bake makes it at the default lightmap options (two-sided layout, final
-    gather), read at the reference points."""
+def baked_lightmap(sol, quality: str, mask=None, threads: int = 0):
+    """The :class:`~texvis_bake.bake.lightmap.Lightmap` of ``sol`` as a bake makes it at the
+    default lightmap options (automatic density for ``quality``, two-sided layout, final
+    gather), in memory."""
     from ..bake.final_gather import gather_rays, prepare_gather
-    from ..bake.lightmap import auto_density, bake_lightmap
+    from ..bake.lightmap import auto_density, bake_lightmap, receiving_triangles
     from ..bake.sides import lightmap_sides
     from ..config import LightmapOptions
     from ..pipeline import build_lightmap_atlas
 
+    scene = sol.prepared.scene
+    mask = receiving_triangles(scene) if mask is None else mask
     opts = LightmapOptions()
-    t1 = time.perf_counter()
     density = auto_density(scene, mask, side=int(round(1024 * math.sqrt(quality_factor(quality)))))
     atlas = build_lightmap_atlas(opts, threads, scene, mask, density, None, lightmap_sides(sol, mask))
     gather = prepare_gather(sol, gather_rays(quality_factor(quality))) if opts.final_gather else None
-    lm = bake_lightmap(sol, atlas, mask, gather=gather)
+    return bake_lightmap(sol, atlas, mask, gather=gather)
+
+
+def _measure(scene, sol, quality, convolution, ref, mask, threads, t_solve, bands=None) -> dict:
+    """The lightmap as a bake makes it (:func:`baked_lightmap`), read at the reference points."""
+    t1 = time.perf_counter()
+    lm = baked_lightmap(sol, quality, mask, threads)
+    atlas = lm.atlas
     t_lm = time.perf_counter() - t1
     white = sol.params.display_white_w_m2
     err = error_figures(lightmap_radiosity(scene, lm, ref.tri, ref.bary), ref, white, bands)
