@@ -71,11 +71,11 @@ def _reference(xs: np.ndarray, z: float, blocker: bool, n: int = 256) -> np.ndar
     return np.array(out)
 
 
-def _irradiance(blocker: bool, xs: np.ndarray, z: float, rays: int):
+def _irradiance(blocker: bool, xs: np.ndarray, z: float, rays: int, **solver):
     scene = _floor_lamp(blocker)
     prepared = prepare(scene)
     try:
-        sol = solve(prepared, SolverConfig(quality="draft"))
+        sol = solve(prepared, SolverConfig(**{"quality": "draft", **solver}))
         ids, bary = _floor_points(xs, z)
         back = np.zeros(len(ids), dtype=bool)
         smooth = sol.evaluate(ids, bary, back=back)[:, 0] / 0.5
@@ -114,6 +114,21 @@ def test_gathered_penumbra_follows_the_exact_shadow_where_the_smooth_field_does_
     assert err_g.mean() < 0.01, err_g.mean()
     assert err_g.mean() < 0.5 * err_s.mean(), (err_g.mean(), err_s.mean())
     assert fg.stats.rays > 0
+
+
+@pytest.mark.parametrize("convolution", [True, False])
+def test_shadow_through_a_convolution_link_is_gathered_like_any_link(convolution):
+    """With the plate's shadow drawn by a convolution link, the texels' own shadow rays replace
+    its texture: the same accuracy as with plain links (and the texture alone is further off)."""
+    xs = np.linspace(-0.9, 0.9, 73)
+    z = 0.03
+    smooth, gathered, fg = _irradiance(True, xs, z, 256, quality="medium", no_convolution=not convolution)
+    ref = _reference(xs, z, True)
+    err_g = np.abs(gathered - ref) / ref.max()
+    assert (fg.stats.convolution_links_gathered > 0) == convolution
+    assert (fg.conv_textures is not None) == convolution
+    assert err_g.max() < 0.025 and err_g.mean() < 0.01, (err_g.max(), err_g.mean())
+    assert err_g.mean() < 0.5 * (np.abs(smooth - ref) / ref.max()).mean()
 
 
 def test_gather_is_deterministic_and_not_used_when_links_carry_indirect_light():

@@ -15,10 +15,12 @@ with
   weighted by its point-to-point kernel cos cos / r^2 so the fraction seen is the fraction of
   the form factor seen.
 
-The texel keeps everything else of the solution's field (the indirect light, the convolution
-links' textures): only the smooth field of the gathered links is replaced,
+Convolution links are gathered like any partly visible link of their receiver: the texel's
+shadow rays replace the link's shadow texture there (the textures still shape the solution, the
+indirect light's source and vertex colours). The texel keeps everything else of the solution's
+field (the indirect light): only the gathered links' light is replaced,
 
-    H(x) = H_solution(x) - H_links,smooth(x) + H_links,gathered(x).
+    H(x) = H_solution(x) - H_links,smooth(x) - H_conv,texture(x) + H_gathered(x).
 
 Used with ray transport of the indirect light (``SolverConfig.indirect = "rays"``), where the
 links carry the emitters' light only. Rays go to Embree in chunks of points; no Python per texel.
@@ -28,13 +30,14 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, replace
+from types import SimpleNamespace
 
 import numpy as np
 from numba import njit, prange
 
 from ..prepare.hierarchy import CLUSTER
 from ..solve.formfactor import point_polygon_buf
-from ..solve.links import VIS_DEFERRED, VIS_FULL
+from ..solve.links import VIS_DEFERRED, VIS_FULL, VIS_PARTIAL
 
 # A cluster emitter with more emitting patches than this keeps the solver's smooth value.
 MAX_CLUSTER_POLYGONS = 16
@@ -49,6 +52,7 @@ class GatherStats:
     points: int = 0
     links_gathered: int = 0
     links_kept_smooth: int = 0
+    convolution_links_gathered: int = 0
     point_links: int = 0
     rays: int = 0
     rays_per_point: int = 0
@@ -60,6 +64,7 @@ class GatherStats:
     def as_dict(self) -> dict:
         return {"points": self.points, "links_gathered": self.links_gathered,
                 "links_kept_smooth": self.links_kept_smooth,
+                "convolution_links_gathered": self.convolution_links_gathered,
                 "partly_visible_pairs": self.point_links, "shadow_rays": self.rays,
                 "rays_per_point": self.rays_per_point, "seconds": round(self.seconds, 3),
                 "seconds_smooth_field": round(self.seconds_smooth, 3), "seconds_links": round(self.seconds_links, 3),
@@ -413,6 +418,8 @@ class FinalGather:
     rays_per_point: int
     seed: int
     stats: GatherStats
+    # The gathered convolution links' textures (their light is replaced by the gather); None: none.
+    conv_textures: object = None
 
 
 def prepare_gather(sol, rays_per_point: int, seed: int = 1) -> FinalGather | None:
@@ -427,16 +434,34 @@ def prepare_gather(sol, rays_per_point: int, seed: int = 1) -> FinalGather | Non
     h = sol.hierarchy
     nd = h.nodes
     n = nd.n
-    et, gatherable = _emitter_tables(sol, lk)
+    # Convolution links are gathered too: their shadow textures are replaced by the texel's own
+    # shadow rays, like any partly visible link (their emitters permitting).
+    tex = sol.textures if sol.textures is not None and len(sol.textures) else None
+    c_recv = np.array([cl.recv for cl in tex.links], dtype=np.int64) if tex else np.zeros(0, np.int64)
+    c_emit = np.array([cl.emit for cl in tex.links], dtype=np.int64) if tex else np.zeros(0, np.int64)
+    pairs = SimpleNamespace(emit=np.concatenate([lk.emit, c_emit]),
+                            vis=np.concatenate([lk.vis, np.full(len(c_emit), VIS_PARTIAL, lk.vis.dtype)]))
+    et, gatherable = _emitter_tables(sol, pairs)
+    conv_ok = gatherable[len(lk):]
+    gatherable = gatherable[:len(lk)]
     stats = GatherStats(links_gathered=int(gatherable.sum()),
-                        links_kept_smooth=int((~gatherable & (lk.vis != VIS_DEFERRED)).sum()))
+                        links_kept_smooth=int((~gatherable & (lk.vis != VIS_DEFERRED)).sum()),
+                        convolution_links_gathered=int(conv_ok.sum()))
     g = lk.take(gatherable)
-    order = np.argsort(g.recv, kind="stable")
+    recv = np.concatenate([g.recv, c_recv[conv_ok]])
+    emit = np.concatenate([g.emit, c_emit[conv_ok]])
+    vis = np.concatenate([g.vis, np.full(int(conv_ok.sum()), VIS_PARTIAL, g.vis.dtype)])
+    order = np.argsort(recv, kind="stable")
     loff = np.zeros(n + 1, dtype=np.int64)
-    np.add.at(loff, g.recv + 1, 1)
+    np.add.at(loff, recv + 1, 1)
     loff = np.cumsum(loff)
-    lemit = np.ascontiguousarray(g.emit[order], dtype=np.int64)
-    lvis = np.ascontiguousarray(np.where(g.vis[order] == VIS_FULL, 2, 1), dtype=np.int64)
+    lemit = np.ascontiguousarray(emit[order], dtype=np.int64)
+    lvis = np.ascontiguousarray(np.where(vis[order] == VIS_FULL, 2, 1), dtype=np.int64)
+    conv_textures = None
+    if tex is not None and conv_ok.any():
+        keep = conv_ok[tex.entry_link]
+        conv_textures = replace(tex, entry_link=tex.entry_link[keep], entry_leaf=tex.entry_leaf[keep],
+                                entry_g=tex.entry_g[keep])
     dl = sol.prepared.directional
     nd_dir = len(dl)
     ddir = np.ascontiguousarray(np.asarray(dl.direction, dtype=np.float64).reshape(-1, 3)) if nd_dir else np.zeros((1, 3))
@@ -450,7 +475,7 @@ def prepare_gather(sol, rays_per_point: int, seed: int = 1) -> FinalGather | Non
     sol.corner_index()
     smooth = direct_light(replace(sol, links=g, textures=None))
     stats.rays_per_point = int(rays_per_point)
-    return FinalGather(sol, smooth, tables, dhalf, int(rays_per_point), seed, stats)
+    return FinalGather(sol, smooth, tables, dhalf, int(rays_per_point), seed, stats, conv_textures)
 
 
 def _shadow_rays(fg: FinalGather, rays, x, nn, g_point, g_ref, gstart, wl, k, gidx, far, eps):
@@ -491,8 +516,12 @@ def gather_correction(fg: FinalGather, face_ids: np.ndarray, barycentrics: np.nd
     rho = nd.rho[node]
     smooth_b = fg.smooth_links._smooth(node, param)
     fg.stats.seconds_smooth += time.perf_counter() - t0
+    replaced = smooth_b - nd.exitance[node]
+    if fg.conv_textures is not None:
+        src = sol.b if sol.texture_source_b is None else sol.texture_source_b
+        replaced = replaced + fg.conv_textures.radiosity(node, world, h, sol.prepared.directional, src)
     with np.errstate(invalid="ignore", divide="ignore"):
-        h_smooth = np.where(rho > 0, (smooth_b - nd.exitance[node]) / np.where(rho > 0, rho, 1.0), 0.0)
+        h_smooth = np.where(rho > 0, replaced / np.where(rho > 0, rho, 1.0), 0.0)
     gathered = np.zeros((len(tri), 3))
     diag = h.diagonal_m or 1.0
     eps, far = 2e-5 * diag, 4.0 * diag
