@@ -418,8 +418,17 @@ class FinalGather:
     rays_per_point: int
     seed: int
     stats: GatherStats
-    # The gathered convolution links' textures (their light is replaced by the gather); None: none.
-    conv_textures: object = None
+    # (len(textures),) bool: the convolution links gathered (their texture light is replaced);
+    # None: the solution has none.
+    conv_gathered: np.ndarray | None = None
+
+    @property
+    def conv_textures(self):
+        """The solution's textures read through the gathered links only (None: none gathered)."""
+        tex = self.sol.textures
+        if self.conv_gathered is None or not self.conv_gathered.any():
+            return None
+        return tex.subset(self.conv_gathered)
 
 
 def prepare_gather(sol, rays_per_point: int, seed: int = 1) -> FinalGather | None:
@@ -457,11 +466,6 @@ def prepare_gather(sol, rays_per_point: int, seed: int = 1) -> FinalGather | Non
     loff = np.cumsum(loff)
     lemit = np.ascontiguousarray(emit[order], dtype=np.int64)
     lvis = np.ascontiguousarray(np.where(vis[order] == VIS_FULL, 2, 1), dtype=np.int64)
-    conv_textures = None
-    if tex is not None and conv_ok.any():
-        keep = conv_ok[tex.entry_link]
-        conv_textures = replace(tex, entry_link=tex.entry_link[keep], entry_leaf=tex.entry_leaf[keep],
-                                entry_g=tex.entry_g[keep])
     dl = sol.prepared.directional
     nd_dir = len(dl)
     ddir = np.ascontiguousarray(np.asarray(dl.direction, dtype=np.float64).reshape(-1, 3)) if nd_dir else np.zeros((1, 3))
@@ -475,7 +479,8 @@ def prepare_gather(sol, rays_per_point: int, seed: int = 1) -> FinalGather | Non
     sol.corner_index()
     smooth = direct_light(replace(sol, links=g, textures=None))
     stats.rays_per_point = int(rays_per_point)
-    return FinalGather(sol, smooth, tables, dhalf, int(rays_per_point), seed, stats, conv_textures)
+    return FinalGather(sol, smooth, tables, dhalf, int(rays_per_point), seed, stats,
+                       conv_ok if tex is not None else None)
 
 
 def _shadow_rays(fg: FinalGather, rays, x, nn, g_point, g_ref, gstart, wl, k, gidx, far, eps):
@@ -500,9 +505,12 @@ def _shadow_rays(fg: FinalGather, rays, x, nn, g_point, g_ref, gstart, wl, k, gi
 
 
 def gather_correction(fg: FinalGather, face_ids: np.ndarray, barycentrics: np.ndarray,
-                      back: np.ndarray, rays) -> np.ndarray:
+                      back: np.ndarray, rays, textures_in_solution: bool = True) -> np.ndarray:
     """(k,3) W/m^2 to add to the solution's irradiance at the points: the gathered direct
-    irradiance of the links minus their smooth field. ``rays``: a RayScene of the scene."""
+    irradiance of the links minus their smooth field (and minus the gathered convolution links'
+    texture light, unless ``textures_in_solution`` is False: the caller read the solution
+    without them, ``Solution.evaluate(texture_links=~fg.conv_gathered)``). ``rays``: a RayScene
+    of the scene."""
     t0 = time.perf_counter()
     sol = fg.sol
     h = sol.hierarchy
@@ -517,9 +525,10 @@ def gather_correction(fg: FinalGather, face_ids: np.ndarray, barycentrics: np.nd
     smooth_b = fg.smooth_links._smooth(node, param)
     fg.stats.seconds_smooth += time.perf_counter() - t0
     replaced = smooth_b - nd.exitance[node]
-    if fg.conv_textures is not None:
+    conv = fg.conv_textures if textures_in_solution else None
+    if conv is not None:
         src = sol.b if sol.texture_source_b is None else sol.texture_source_b
-        replaced = replaced + fg.conv_textures.radiosity(node, world, h, sol.prepared.directional, src)
+        replaced = replaced + conv.radiosity(node, world, h, sol.prepared.directional, src)
     with np.errstate(invalid="ignore", divide="ignore"):
         h_smooth = np.where(rho > 0, replaced / np.where(rho > 0, rho, 1.0), 0.0)
     gathered = np.zeros((len(tri), 3))

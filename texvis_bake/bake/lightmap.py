@@ -156,12 +156,14 @@ def bake_lightmap(solution, atlas: Atlas, tri_mask: np.ndarray | None = None, ga
     bc = bary[covered].astype(np.float64)
     back = shows_back(solution, fid, atlas.sides)
     back[code >= t] = True
-    b = solution.evaluate(fid, bc, back=back)
+    # The gathered convolution links' textures are not read: the gather replaces their light.
+    skip = gather is not None and gather.conv_gathered is not None
+    b = solution.evaluate(fid, bc, back=back, texture_links=~gather.conv_gathered if skip else None)
     rho = scene.tri_reflectance()[fid]
     m = scene.tri_exitance()[fid]
     irr = np.where(rho > 0, (b - m) / np.where(rho > 0, rho, 1.0), 0.0)
     if gather is not None:
-        irr = irr + gather_correction(gather, fid, bc, back, solution.prepared.rays)
+        irr = irr + gather_correction(gather, fid, bc, back, solution.prepared.rays, textures_in_solution=not skip)
     img = np.zeros((atlas.height, atlas.width, 3), dtype=np.float32)
     img[covered] = np.maximum(irr, 0.0)
     face[covered] = fid

@@ -119,20 +119,25 @@ class Solution:
         """Leaf node (k,) containing each point and the point's parameters in that leaf (k,3)."""
         return locate_points(self.prepared.scene, self.hierarchy, face_ids, barycentrics, back)
 
-    def evaluate(self, face_ids, barycentrics, *, back=None, smooth: bool = True) -> np.ndarray:
+    def evaluate(self, face_ids, barycentrics, *, back=None, smooth: bool = True,
+                 texture_links: np.ndarray | None = None) -> np.ndarray:
         """Radiosity (k,3) W/m^2 at points on scene triangles ``face_ids`` (k,) with
         ``barycentrics`` (k,3). ``back`` (k,) picks the back side of double-sided triangles;
-        ``smooth=False`` gives the leaf's constant value."""
+        ``smooth=False`` gives the leaf's constant value; ``texture_links`` (len(textures),)
+        bool: the convolution links whose textures are added (default all)."""
         node, param = self.locate(face_ids, barycentrics, back)
         if not smooth:
             return self.b[node].copy()
         out = self._smooth(node, param)
-        if self.textures is not None and len(self.textures):
+        textures = self.textures
+        if textures is not None and texture_links is not None:
+            textures = textures.subset(texture_links) if np.any(texture_links) else None
+        if textures is not None and len(textures):
             tri = np.asarray(face_ids, dtype=np.int64)
             bary = np.asarray(barycentrics, dtype=np.float64).reshape(-1, 3)
             world = np.einsum("ij,ijk->ik", bary, self._tri_vertices(tri))
             src = self.b if self.texture_source_b is None else self.texture_source_b
-            out = out + self.textures.radiosity(node, world, self.hierarchy, self.prepared.directional, src)
+            out = out + textures.radiosity(node, world, self.hierarchy, self.prepared.directional, src)
         return out
 
     def _smooth(self, node: np.ndarray, param: np.ndarray) -> np.ndarray:

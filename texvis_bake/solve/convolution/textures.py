@@ -16,7 +16,7 @@ exactly at the requested points; the uniform part stays smooth-shaded and is nev
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -99,6 +99,12 @@ class ConvTextures:
 
     def __len__(self) -> int:
         return len(self.links)
+
+    def subset(self, keep: np.ndarray) -> "ConvTextures":
+        """The same textures read through only the links ``keep`` (len(links),) bool (link ids,
+        sources and scales unchanged)."""
+        e = np.asarray(keep, dtype=bool)[self.entry_link]
+        return replace(self, entry_link=self.entry_link[e], entry_leaf=self.entry_leaf[e], entry_g=self.entry_g[e])
 
     # ------------------------------------------------------------------ building
     def add(self, plans: list[Plan], h: Hierarchy, source_of, b_node: np.ndarray,
