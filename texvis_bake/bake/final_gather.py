@@ -36,6 +36,7 @@ import numpy as np
 from numba import njit, prange
 
 from ..prepare.hierarchy import CLUSTER
+from ..prepare.raytrace import tangent_frame
 from ..solve.formfactor import point_polygon_buf
 from ..solve.links import VIS_DEFERRED, VIS_FULL, VIS_PARTIAL
 
@@ -317,14 +318,7 @@ def _rays(x, nrm, g_point, g_ref, g_m, r0, pverts, pnv, pnormal, ddir, dhalf, se
             if ref < 0:
                 d = -1 - ref
                 wx, wy, wz = -ddir[d, 0], -ddir[d, 1], -ddir[d, 2]
-                if abs(wx) > 0.9:
-                    ax, ay, az = 0.0, 1.0, 0.0
-                else:
-                    ax, ay, az = 1.0, 0.0, 0.0
-                ux, uy, uz = ay * wz - az * wy, az * wx - ax * wz, ax * wy - ay * wx
-                ul = math.sqrt(ux * ux + uy * uy + uz * uz)
-                ux, uy, uz = ux / ul, uy / ul, uz / ul
-                vx, vy, vz = wy * uz - wz * uy, wz * ux - wx * uz, wx * uy - wy * ux
+                ux, uy, uz, vx, vy, vz = tangent_frame(wx, wy, wz)
                 ct = 1.0 - a * (1.0 - math.cos(dhalf[d]))
                 st = math.sqrt(max(0.0, 1.0 - ct * ct))
                 cp, sp = math.cos(2.0 * math.pi * b), math.sin(2.0 * math.pi * b)

@@ -69,12 +69,10 @@ def concave_edge_points(triangles_m: np.ndarray, normals: np.ndarray, spacing_m:
     x, x_tri = _edge_samples(tri, spacing_m)
     reach = 1.5 * spacing_m
     tol = 0.25 * reach
-    pairs = cKDTree(y).query_ball_point(x, reach, return_sorted=False)
-    lens = np.fromiter((len(p) for p in pairs), dtype=np.int64, count=len(pairs))
-    if lens.sum() == 0:
+    pairs = cKDTree(x).sparse_distance_matrix(cKDTree(y), reach, output_type="ndarray")
+    if len(pairs) == 0:
         return np.zeros((0, 3))
-    xi = np.repeat(np.arange(len(x)), lens)
-    yi = np.fromiter((j for p in pairs for j in p), dtype=np.int64, count=int(lens.sum()))
+    xi, yi = pairs["i"].astype(np.int64), pairs["j"].astype(np.int64)
     na, nb = normals[x_tri[xi]], normals[y_tri[yi]]
     cos = np.einsum("ij,ij->i", na, nb)
     d = y[yi] - x[xi]

@@ -16,33 +16,43 @@ from numba import njit, prange
 QUAD_CHILD_UV = np.array([[0.0, 0.0], [0.5, 0.0], [0.5, 0.5], [0.0, 0.5]])  # lower-left corners
 
 
-def _bilinear(v: np.ndarray, u: np.ndarray, w: np.ndarray) -> np.ndarray:
-    """P(u,w) for quads v (k,4,3) at parameters u, w (k,) or broadcastable."""
-    u = u[..., None]
-    w = w[..., None]
-    return ((1 - u) * (1 - w) * v[:, 0] + u * (1 - w) * v[:, 1] + u * w * v[:, 2]
-            + (1 - u) * w * v[:, 3])
-
-
 def child_polygons(verts: np.ndarray, nverts: np.ndarray) -> np.ndarray:
     """(k,4,4,3): the four children of each polygon (k,4,3); triangles repeat their 3rd vertex."""
-    k = len(verts)
-    out = np.empty((k, 4, 4, 3))
-    quad = nverts == 4
-    if np.any(quad):
-        v = verts[quad]
-        for c, (u0, w0) in enumerate(QUAD_CHILD_UV):
-            corners = [(u0, w0), (u0 + 0.5, w0), (u0 + 0.5, w0 + 0.5), (u0, w0 + 0.5)]
-            for j, (u, w) in enumerate(corners):
-                out[quad, c, j] = _bilinear(v, np.full(len(v), u), np.full(len(v), w))
-    tri = ~quad
-    if np.any(tri):
-        a, b, c = verts[tri, 0], verts[tri, 1], verts[tri, 2]
-        mab, mbc, mca = 0.5 * (a + b), 0.5 * (b + c), 0.5 * (c + a)
-        kids = [(a, mab, mca), (mab, b, mbc), (mca, mbc, c), (mbc, mca, mab)]
-        for ci, (p, q, r) in enumerate(kids):
-            out[tri, ci, 0], out[tri, ci, 1], out[tri, ci, 2], out[tri, ci, 3] = p, q, r, r
+    out = np.empty((len(verts), 4, 4, 3))
+    if len(verts):
+        _child_polygons(np.ascontiguousarray(verts, dtype=np.float64), np.ascontiguousarray(nverts), out)
     return out
+
+
+@njit(cache=True, parallel=True)
+def _child_polygons(verts, nverts, out):
+    for i in prange(verts.shape[0]):
+        _children(verts[i], nverts[i] == 4, out[i])
+
+
+@njit(cache=True, inline="always")
+def _children(v, quad, kid):
+    """The four children (4,4,3) of polygon ``v`` (4,3) into ``kid``: a quad's at its bilinear
+    midpoints, a triangle's at its edge midpoints (the 4th vertex repeats the 3rd)."""
+    if quad:
+        for ci in range(4):
+            u0, w0 = QUAD_CHILD_UV[ci, 0], QUAD_CHILD_UV[ci, 1]
+            for j in range(4):
+                u = u0 + (0.5 if j == 1 or j == 2 else 0.0)
+                w = w0 + (0.5 if j >= 2 else 0.0)
+                for x in range(3):
+                    kid[ci, j, x] = ((1 - u) * (1 - w) * v[0, x] + u * (1 - w) * v[1, x] + u * w * v[2, x]
+                                     + (1 - u) * w * v[3, x])
+    else:
+        for x in range(3):
+            a, b, c = v[0, x], v[1, x], v[2, x]
+            mab, mbc, mca = 0.5 * (a + b), 0.5 * (b + c), 0.5 * (c + a)
+            kid[0, 0, x], kid[0, 1, x], kid[0, 2, x] = a, mab, mca
+            kid[1, 0, x], kid[1, 1, x], kid[1, 2, x] = mab, b, mbc
+            kid[2, 0, x], kid[2, 1, x], kid[2, 2, x] = mca, mbc, c
+            kid[3, 0, x], kid[3, 1, x], kid[3, 2, x] = mbc, mca, mab
+            for ci in range(4):
+                kid[ci, 3, x] = kid[ci, 2, x]
 
 
 def polygon_centroid_area(poly: np.ndarray, nverts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -107,25 +117,7 @@ def _element_geometry(verts, nverts, centre, area, samples, weights):
         quad = nverts[i] == 4
         area[i] = _centroid_area(v[0], v[1], v[2], v[3], quad, centre[i])
         kid = np.empty((4, 4, 3))
-        if quad:
-            for ci in range(4):
-                u0, w0 = QUAD_CHILD_UV[ci, 0], QUAD_CHILD_UV[ci, 1]
-                for j in range(4):
-                    u = u0 + (0.5 if j == 1 or j == 2 else 0.0)
-                    w = w0 + (0.5 if j >= 2 else 0.0)
-                    for x in range(3):
-                        kid[ci, j, x] = ((1 - u) * (1 - w) * v[0, x] + u * (1 - w) * v[1, x] + u * w * v[2, x]
-                                         + (1 - u) * w * v[3, x])
-        else:
-            for x in range(3):
-                a, b, c = v[0, x], v[1, x], v[2, x]
-                mab, mbc, mca = 0.5 * (a + b), 0.5 * (b + c), 0.5 * (c + a)
-                kid[0, 0, x], kid[0, 1, x], kid[0, 2, x] = a, mab, mca
-                kid[1, 0, x], kid[1, 1, x], kid[1, 2, x] = mab, b, mbc
-                kid[2, 0, x], kid[2, 1, x], kid[2, 2, x] = mca, mbc, c
-                kid[3, 0, x], kid[3, 1, x], kid[3, 2, x] = mbc, mca, mab
-                for ci in range(4):
-                    kid[ci, 3, x] = kid[ci, 2, x]
+        _children(v, quad, kid)
         tot = 0.0
         for ci in range(4):
             weights[i, ci] = _centroid_area(kid[ci, 0], kid[ci, 1], kid[ci, 2], kid[ci, 3], quad, samples[i, ci])
@@ -169,19 +161,10 @@ def descend(nverts: np.ndarray, param: np.ndarray) -> tuple[np.ndarray, np.ndarr
     return child, out
 
 
-@njit(cache=True)
-def descend_to_leaves(node, param, n_children, first_child, nverts):
-    """Walk each point from ``node`` (k,) down to the leaf containing it, updating ``node`` and
-    ``param`` (k,3) in place with the same child numbering as :func:`descend` (compiled: the
-    lightmap locates every texel this way)."""
-    for i in range(node.shape[0]):
-        node[i], param[i, 0], param[i, 1], param[i, 2] = descend_one(
-            node[i], param[i, 0], param[i, 1], param[i, 2], n_children, first_child, nverts)
-
-
 @njit(cache=True, inline="always")
 def descend_one(n, a, b, c, n_children, first_child, nverts):
-    """One point of :func:`descend_to_leaves`: (leaf, its parameters a, b, c)."""
+    """Walk a point with parameters a, b, c from node ``n`` down to the leaf containing it, with
+    the child numbering of :func:`descend`: (leaf, its parameters a, b, c in the leaf)."""
     while n_children[n] > 0:
         if nverts[n] == 4:
             iu = a >= 0.5

@@ -171,7 +171,9 @@ def _set_element_geometry(nd: Nodes, ids: np.ndarray, normal: np.ndarray | None 
 
 @njit(cache=True)
 def _bvh_arrays(cent, leaf_items):
-    """The tree of :func:`_bvh` as arrays: node ``k``'s children are
+    """A median-split tree over the points ``cent`` (m,3), up to 8 children per node (a node's
+    items are split three times in two at the median of their widest centroid axis, stable
+    order; a group of one item is that item), as arrays: node ``k``'s children are
     ``entries[start[k]:start[k] + count[k]]`` (an item index >= 0, or a child node -(id+1)).
     Every node's items are a contiguous range of a working permutation, sorted in place."""
     m = cent.shape[0]

@@ -175,6 +175,19 @@ def _compact_segments(origins, targets, mask, shift, eps):
     return o[:k], d[:k], t[:k], idx[:k]
 
 
+@njit(cache=True, inline="always")
+def tangent_frame(nx, ny, nz):
+    """Two unit vectors (t1, t2) completing the unit vector n to a right-handed frame."""
+    if abs(nx) < 0.9:
+        ax, ay, az = 1.0, 0.0, 0.0
+    else:
+        ax, ay, az = 0.0, 1.0, 0.0
+    t1x, t1y, t1z = ny * az - nz * ay, nz * ax - nx * az, nx * ay - ny * ax
+    ln = np.sqrt(t1x * t1x + t1y * t1y + t1z * t1z)
+    t1x, t1y, t1z = t1x / ln, t1y / ln, t1z / ln
+    return t1x, t1y, t1z, ny * t1z - nz * t1y, nz * t1x - nx * t1z, nx * t1y - ny * t1x
+
+
 @njit(cache=True, parallel=True)
 def hemisphere_rays(verts, nverts, normal, leaves, side, jitter, eps):
     """Origins and directions (k*side^2, 3) of cosine-distributed rays, stratified side x side
@@ -187,14 +200,7 @@ def hemisphere_rays(verts, nverts, normal, leaves, side, jitter, eps):
     for i in prange(k):
         e = leaves[i]
         nx, ny, nz = normal[e, 0], normal[e, 1], normal[e, 2]
-        if abs(nx) < 0.9:
-            ax, ay, az = 1.0, 0.0, 0.0
-        else:
-            ax, ay, az = 0.0, 1.0, 0.0
-        t1x, t1y, t1z = ny * az - nz * ay, nz * ax - nx * az, nx * ay - ny * ax
-        ln = np.sqrt(t1x * t1x + t1y * t1y + t1z * t1z)
-        t1x, t1y, t1z = t1x / ln, t1y / ln, t1z / ln
-        t2x, t2y, t2z = ny * t1z - nz * t1y, nz * t1x - nx * t1z, nx * t1y - ny * t1x
+        t1x, t1y, t1z, t2x, t2y, t2z = tangent_frame(nx, ny, nz)
         v = verts[e]
         for j in range(m):
             u1 = (j // side + jitter[i, j, 0]) / side
