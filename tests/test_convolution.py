@@ -244,15 +244,36 @@ def test_textured_leaf_is_not_smoothed_with_neighbours_lit_by_standard_links():
     tex = sol.textures
     assert len(tex) >= 2
     nd = sol.hierarchy.nodes
-    leaves = np.unique(tex.entry_leaf)
-    # The textured leaves' smooth part against their own extrapolated field, at their centres.
+    from scipy.spatial import cKDTree
+
     from texvis_bake.solve.solution import CORNERS
 
-    own = np.einsum("mij,mjc->mic", CORNERS[np.where(nd.nverts[leaves] == 4, 0, 1)], sol.b_samples[leaves])
+    # Every leaf's own field extrapolated to its corners; a textured leaf's corner value must be
+    # the area-weighted mean of the own values of the leaves at that corner lit by the same
+    # textures (a split receiver's children share), never of its standard-lit neighbours.
+    n = nd.n
+    leaves = np.nonzero((nd.n_children[:n] == 0) & (nd.kind[:n] == 0))[0]
+    own = np.maximum(np.einsum("mij,mjc->mic", CORNERS[np.where(nd.nverts[leaves] == 4, 0, 1)],
+                               sol.b_samples[leaves]), 0.0)
+    sig = sol._texture_signature()[leaves]
+    textured = np.nonzero(sig != 0)[0]
     cv = sol.corner_values()[leaves]
+    pos = nd.verts[leaves]
+    nv = nd.nverts[leaves]
+    valid = np.arange(4)[None, :] < nv[:, None]
+    rows, cols = np.nonzero(valid)
+    tree = cKDTree(pos[rows, cols])
+    worst = 0.0
+    for i in textured:
+        for c in range(nv[i]):
+            near = tree.query_ball_point(pos[i, c], 1e-6)
+            same = [j for j in near if sig[rows[j]] == sig[i]]
+            w = nd.area[leaves[rows[same]]]
+            want = (w[:, None] * own[rows[same], cols[same]]).sum(0) / w.sum()
+            worst = max(worst, float(np.abs(cv[i, c] - want).max()))
     lit = own.max() + cv.max()
     assert lit > 0
-    assert np.abs(cv - np.maximum(own, 0)).max() <= 0.05 * lit
+    assert worst <= 1e-9 * lit
     mean, _, n = _penumbra_error(scene, sol, n=600, samples=256)
     assert n > 50 and mean < 0.05, mean
 

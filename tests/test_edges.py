@@ -96,21 +96,32 @@ def _points_on_surface(scene, points):
     return np.array(ids), np.array(bary)
 
 
-def test_short_block_of_the_cornell_box_gets_its_contact_shadow(samples_dir):
+@pytest.fixture(scope="module")
+def cornell_default(samples_dir):
+    """The Cornell sample solved at the default quality, with its reference estimator."""
+    from texvis_bake.config import SolverConfig
+    from texvis_bake.io import read_scene
+    from texvis_bake.prepare import prepare
+    from texvis_bake.reference import ReferenceEstimator
+    from texvis_bake.solve.solver import solve
+
+    scene = read_scene(samples_dir / "cornell_box.usda")
+    prepared = prepare(scene)
+    sol = solve(prepared, SolverConfig())
+    yield scene, sol, ReferenceEstimator(scene, prepared.rays)
+    prepared.close()
+
+
+def test_short_block_of_the_cornell_box_gets_its_contact_shadow(cornell_default):
     """Along a line through the contact of the short block's front face with the floor (on the
     floor out to 8 cm, the open front 1.3 cm beyond; up the face to 8 cm) the default bake's
     lightmap is within 5 % of display white of the reference estimator (measured: 1.6 %) and
     darkens toward the contact as the reference does."""
-    from texvis_bake.config import SolverConfig
     from texvis_bake.evaluate.metrics import lightmap_radiosity
     from texvis_bake.evaluate.sweep import baked_lightmap
-    from texvis_bake.io import read_scene
-    from texvis_bake.prepare import prepare
-    from texvis_bake.reference import ReferenceEstimator
     from texvis_bake.solve.exposure import luminance
-    from texvis_bake.solve.solver import solve
 
-    scene = read_scene(samples_dir / "cornell_box.usda")
+    scene, sol, estimator = cornell_default
     a, b = np.array([0.130, 0.065]), np.array([0.290, 0.114])      # the face's base (x, z), m
     mid = 0.5 * (a + b)
     out = np.array([b[1] - a[1], -(b[0] - a[0])])
@@ -118,10 +129,8 @@ def test_short_block_of_the_cornell_box_gets_its_contact_shadow(samples_dir):
     floor = [(mid[0] + t * out[0], 0.0, mid[1] + t * out[1]) for t in (0.002, 0.005, 0.01, 0.02, 0.03, 0.05, 0.08)]
     face = [(mid[0], h, mid[1]) for h in (0.002, 0.005, 0.01, 0.02, 0.04, 0.08)]
     tri, bary = _points_on_surface(scene, np.array(floor + face))
-    prepared = prepare(scene)
-    sol = solve(prepared, SolverConfig())
     baked = luminance(lightmap_radiosity(scene, baked_lightmap(sol, "medium"), tri, bary))
-    ref = ReferenceEstimator(scene, prepared.rays).radiosity(tri, bary, samples=8192, seed=11)
+    ref = estimator.radiosity(tri, bary, samples=8192, seed=11)
     want = luminance(ref.radiosity)
     white = sol.params.display_white_w_m2
     assert (luminance(ref.stderr) < 0.01 * white).all()
@@ -131,3 +140,22 @@ def test_short_block_of_the_cornell_box_gets_its_contact_shadow(samples_dir):
     # (2 mm against 4 cm): at least half the reference's (links carrying every bounce: a tenth).
     for near, far in ((0, 4), (7, 11)):
         assert baked[far] - baked[near] > 0.5 * (want[far] - want[near]) > 0, (near, far, baked, want)
+
+
+def test_cornell_ceiling_along_the_open_front_is_not_too_bright(cornell_default):
+    """The ceiling within 3 cm of the box's open front (lit only indirectly, its hemisphere half
+    open there) as the solution itself gives it - what the vertex output reads: on average within
+    5 % of the reference estimator (measured 2.9 %; 10.0 % when leaves beside an opening were
+    not split for its rim), every point within 4 % of display white."""
+    from texvis_bake.solve.exposure import luminance
+
+    scene, sol, estimator = cornell_default
+    ceiling_y = float(scene.bounds()[1][1])
+    pts = [(x, ceiling_y, z) for x in (0.1, 0.45) for z in (0.005, 0.015, 0.03)]
+    tri, bary = _points_on_surface(scene, np.array(pts))
+    got = luminance(sol.evaluate(tri, bary))
+    ref = estimator.radiosity(tri, bary, samples=8192, seed=11)
+    want = luminance(ref.radiosity)
+    white = sol.params.display_white_w_m2
+    assert abs(np.mean(got / want) - 1.0) < 0.05, got / want
+    np.testing.assert_array_less(np.abs(got - want), 0.04 * white)

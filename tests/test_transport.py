@@ -123,6 +123,40 @@ def test_elements_are_split_towards_concave_edges():
         prepared.close()
 
 
+def _open_box(size=1.0, rho=0.5):
+    """The inside of a unit cube without its +z face (an opening the size of a wall)."""
+    import trimesh
+
+    from texvis_bake.scene import SceneBuilder
+
+    m = trimesh.creation.box(extents=(size, size, size))
+    keep = ~np.isclose(np.asarray(m.face_normals)[:, 2], 1.0)
+    b = SceneBuilder("<open box>")
+    b.add_mesh("box", np.asarray(m.vertices), m.faces[keep][:, ::-1], b.material("w", (rho,) * 3))
+    return b.build()
+
+
+def test_an_opening_splits_leaves_as_a_wall_at_its_rim_would():
+    """Beside an opening the irradiance changes as fast as beside a surface at the rim's
+    distance (Ward & Heckbert's translational gradient): the middle of the floor of a box with one
+    side open is split as finely as that of the closed box (counting escaped probe rays as
+    infinitely far, its leaves were 4x larger)."""
+    def mid_floor_area(scene):
+        prepared = prepare(scene)
+        try:
+            split_for_indirect(prepared, alpha=0.5, area_min_m2=1e-4, seed=1)
+            nd = prepared.hierarchy.nodes
+            leaf = _leaf_rows(prepared)
+            c = nd.centre[leaf]
+            mid = (np.abs(c[:, 1] + 0.5) < 1e-6) & (np.abs(c[:, 0]) < 0.25) & (np.abs(c[:, 2]) < 0.25)
+            assert mid.any()
+            return float(np.median(nd.area[leaf][mid]))
+        finally:
+            prepared.close()
+
+    assert mid_floor_area(_open_box()) <= mid_floor_area(box_scene(rho=0.5, exitance=0.0))
+
+
 def test_indirect_method_is_validated():
     from texvis_bake.config import build
 

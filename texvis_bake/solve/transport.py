@@ -173,6 +173,24 @@ def _land(prim, u, v, d, tri_normal, row_of, tri_front, tri_back, tri_corner, pt
             target[i] = row_of[node]
 
 
+def _rim_inverse_distance(inv: np.ndarray) -> np.ndarray:
+    """Probe strata (m, cos rows, azimuth columns) of 1 / hit distance (0: escaped), with each
+    escaped stratum beside hits given the largest neighbouring 1/t. An opening's rim (the open
+    side of a box, a window's frame) changes the irradiance as fast as a surface at the rim's
+    distance does: Ward & Heckbert's translational gradient takes the change between a hit and
+    an escaped stratum over the hit's distance, where counting the escape as 1/t = 0 would call
+    a leaf beside an opening far from everything."""
+    out = inv.copy()
+    nb = np.zeros_like(inv)
+    nb[:, 1:, :] = inv[:, :-1, :]
+    nb[:, :-1, :] = np.maximum(nb[:, :-1, :], inv[:, 1:, :])
+    nb = np.maximum(nb, np.roll(inv, 1, axis=2))          # azimuth wraps around
+    nb = np.maximum(nb, np.roll(inv, -1, axis=2))
+    escaped = inv == 0.0
+    out[escaped] = nb[escaped]
+    return out
+
+
 # Probe rays per leaf for the split test (4 x 4 strata) and most rounds of splitting.
 PROBE_SIDE = 4
 SPLIT_ROUNDS = 8
@@ -183,7 +201,8 @@ def split_for_indirect(prepared, alpha: float, area_min_m2: float, seed: int,
     """Subdivide leaf elements until each is no wider than ``alpha`` times the harmonic mean
     distance to the surfaces around it (Ward's split-sphere bound on how fast irradiance from
     nearby geometry varies: near a concave edge or a contact that distance shrinks, far from
-    everything it grows), or until its children would be smaller than ``area_min_m2``.
+    everything it grows; an opening's rim counts at its distance, see _rim_inverse_distance),
+    or until its children would be smaller than ``area_min_m2``.
     A leaf's indirect light is one value (smooth-shaded between leaves), so this is what
     resolves the indirect light along edges and contacts. Returns counts per round."""
     h = prepared.hierarchy
@@ -201,6 +220,7 @@ def split_for_indirect(prepared, alpha: float, area_min_m2: float, seed: int,
         inv_mean = np.zeros(len(todo))
         for c0, m, _, (prim, t, _, _) in _cosine_ray_chunks(prepared, todo, PROBE_SIDE, rng):
             inv = np.where(prim >= 0, 1.0 / np.maximum(t, 1e-9), 0.0)
+            inv = _rim_inverse_distance(inv.reshape(m, PROBE_SIDE, PROBE_SIDE))
             inv_mean[c0:c0 + m] = inv.reshape(m, k).mean(axis=1)
             probed += len(prim)
         width = np.linalg.norm(nd.hi[todo] - nd.lo[todo], axis=1)
