@@ -147,7 +147,11 @@ def test_gather_is_deterministic_and_not_used_when_links_carry_indirect_light():
 
 @pytest.mark.parametrize("rays", [8, 64])
 def test_gather_rays_budget_is_kept(rays):
-    """Each point casts at most its budget (first rays, then the rest only in a penumbra)."""
+    """Each point casts at most its budget: a quarter first (at least 8), the rest only where a
+    penumbra crosses its leaf (the points of lit or umbra leaves stop at the first rays)."""
     xs = np.linspace(-0.9, 0.9, 37)
     _, _, fg = _irradiance(True, xs, 0.03, rays)
     assert 0 < fg.stats.rays <= rays * len(xs)
+    if rays > 8:
+        assert 0 < fg.stats.points_fine < len(xs)
+        assert fg.stats.rays < rays * len(xs)

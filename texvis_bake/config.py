@@ -189,7 +189,9 @@ class LightmapOptions:
         "and lamps near walls at texel resolution. With indirect = 'rays' only.")
     gather_rays: int | None = param(
         None, "", "Final gather: shadow rays per texel, shared by its partly visible emitters in "
-        "proportion to their light. Default: 32 x f (quality knob), 8..1024.", minimum=1, maximum=1024)
+        "proportion to their light: a quarter first (at least 8), the rest only for texels of leaves where "
+        "some texel's first rays disagreed (a penumbra). Default: 32 x f (quality knob), 8..1024.",
+        minimum=1, maximum=1024)
     reuse_uv: bool = param(
         False, "", "Use the input's second UV set (USD primvars:st1, glTF TEXCOORD_1) as the lightmap "
         "layout instead of unwrapping with xatlas (it must lie in [0,1] without overlaps).")

@@ -57,6 +57,7 @@ class GatherStats:
     point_links: int = 0
     rays: int = 0
     rays_per_point: int = 0
+    points_fine: int = 0            # points that cast all their rays (a penumbra crosses their leaf)
     seconds: float = 0.0
     seconds_smooth: float = 0.0     # the gathered links' smooth field at the points
     seconds_links: float = 0.0      # walking the links: form factors, proven-visible light
@@ -67,7 +68,8 @@ class GatherStats:
                 "links_kept_smooth": self.links_kept_smooth,
                 "convolution_links_gathered": self.convolution_links_gathered,
                 "partly_visible_pairs": self.point_links, "shadow_rays": self.rays,
-                "rays_per_point": self.rays_per_point, "seconds": round(self.seconds, 3),
+                "rays_per_point": self.rays_per_point, "points_all_rays": self.points_fine,
+                "seconds": round(self.seconds, 3),
                 "seconds_smooth_field": round(self.seconds_smooth, 3), "seconds_links": round(self.seconds_links, 3),
                 "seconds_shadow_rays": round(self.seconds_shadow_rays, 3)}
 
@@ -292,11 +294,12 @@ def _groups(x, nrm, leaf, parent, loff, lemit, lvis, elem_row, patch_row, whole,
 
 
 @njit(cache=True, parallel=True)
-def _rays(x, nrm, g_point, g_ref, g_m, r0, pverts, pnv, pnormal, ddir, dhalf, seed, gidx, far, eps,
+def _rays(x, nrm, g_point, g_local, g_ref, g_m, r0, pverts, pnv, pnormal, ddir, dhalf, seed, pid, far, eps,
           origins, targets, kern):
     """``g_m[g]`` rays for group ``g`` from its point (offset by ``eps`` along the normal) to
-    stratified points of its polygon (a rotated golden-ratio lattice, seeded per point), or in
-    its directional light's cone; ``kern``: each ray's point-to-point kernel weight."""
+    stratified points of its polygon (a rotated golden-ratio lattice, seeded by the point's id
+    ``pid`` and the group's index ``g_local`` among the point's), or in its directional light's
+    cone; ``kern``: each ray's point-to-point kernel weight."""
     for g in prange(g_point.shape[0]):
         m = g_m[g]
         if m == 0:
@@ -307,8 +310,8 @@ def _rays(x, nrm, g_point, g_ref, g_m, r0, pverts, pnv, pnormal, ddir, dhalf, se
         o0 = y[0] + n[0] * eps
         o1 = y[1] + n[1] * eps
         o2 = y[2] + n[2] * eps
-        ja = _hash01(seed, gidx + i, 2 * g + 1)
-        jb = _hash01(seed, gidx + i, 2 * g + 2)
+        ja = _hash01(seed, pid[i], 2 * g_local[g] + 1)
+        jb = _hash01(seed, pid[i], 2 * g_local[g] + 2)
         ref = g_ref[g]
         for s in range(m):
             r = r0[g] + s
@@ -352,7 +355,7 @@ def _rays(x, nrm, g_point, g_ref, g_m, r0, pverts, pnv, pnormal, ddir, dhalf, se
 
 
 @njit(cache=True, parallel=True)
-def _allocate(gstart, wl, k, seed, gidx):
+def _allocate(gstart, wl, k, seed, pid):
     """Rays per group: each point's ``k`` rays placed systematically along the cumulative
     unoccluded light of its groups (one seeded offset per point), so a group gets about
     ``k`` times its share and the point exactly ``k``."""
@@ -368,7 +371,7 @@ def _allocate(gstart, wl, k, seed, gidx):
         if total <= 0.0:
             continue
         step = total / k
-        pos = _hash01(seed, gidx + i, 7919) * step
+        pos = _hash01(seed, pid[i], 7919) * step
         cum = 0.0
         for g in range(a, b):
             cum += wl[g]
@@ -379,25 +382,26 @@ def _allocate(gstart, wl, k, seed, gidx):
 
 
 @njit(cache=True, parallel=True)
-def _visible_share(g_m, r0, blocked, kern):
-    """Per group: the kernel-weighted share of its rays that reach the emitter (0 without
-    rays)."""
+def _visible_sums(g_m, r0, blocked, kern):
+    """Per group (G,3): the kernel weight of its rays that reach the emitter, of all its rays,
+    and how many reach it."""
     k = g_m.shape[0]
-    out = np.zeros(k)
+    out = np.zeros((k, 3))
     for g in prange(k):
-        m = g_m[g]
-        if m == 0:
-            continue
-        tot = 0.0
-        vis = 0.0
-        cnt = 0
-        for r in range(r0[g], r0[g] + m):
-            tot += kern[r]
+        for r in range(r0[g], r0[g] + g_m[g]):
+            out[g, 1] += kern[r]
             if not blocked[r]:
-                vis += kern[r]
-                cnt += 1
-        out[g] = vis / tot if tot > 0.0 else cnt / m
+                out[g, 0] += kern[r]
+                out[g, 2] += 1.0
     return out
+
+
+def _visible_share(sums: np.ndarray, g_m: np.ndarray) -> np.ndarray:
+    """(G,) the kernel-weighted share of a group's rays that reach the emitter (unweighted
+    where the kernel vanished; 0 without rays)."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(sums[:, 1] > 0, sums[:, 0] / np.where(sums[:, 1] > 0, sums[:, 1], 1.0),
+                        np.where(g_m > 0, sums[:, 2] / np.maximum(g_m, 1), 0.0))
 
 
 # ---------------------------------------------------------------------------- driver
@@ -477,25 +481,79 @@ def prepare_gather(sol, rays_per_point: int, seed: int = 1) -> FinalGather | Non
                        conv_ok if tex is not None else None)
 
 
-def _shadow_rays(fg: FinalGather, rays, x, nn, g_point, g_ref, gstart, wl, k, gidx, far, eps):
-    """``k`` shadow rays per point over its groups (weights ``wl``); returns per group the factor
-    on its unoccluded light, (W / k) m_g V_g / w_g (W the point's unoccluded light of these
-    groups, m_g the group's rays, V_g the share of them that reach it), and the rays cast."""
-    g_m = _allocate(gstart, wl, k, fg.seed, gidx)
+# Shadow rays per point of the first, coarse pass (a quarter of the budget, at least this many):
+# a point whose coarse rays all agree keeps their answer.
+COARSE_RAYS_MIN = 8
+
+
+def _cast(fg: FinalGather, rays, x, nn, g_point, g_ref, gstart, wl, k, pid, far, eps, stage):
+    """``k`` shadow rays per point over its groups: (visible sums per group (G,3) as
+    _visible_sums gives them, rays per group (G,), rays blocked per point, rays cast per
+    point)."""
+    seed = fg.seed + 0x9E37 * stage
+    g_m = _allocate(gstart, wl, k, seed, pid)
     r0 = np.concatenate([[0], np.cumsum(g_m)])
     nr = int(r0[-1])
     origins = np.zeros((nr, 3))
     targets = np.zeros((nr, 3))
     kern = np.zeros(nr)
     t = fg.tables
-    _rays(x, nn, g_point, g_ref, g_m, r0[:-1], t[11], t[12], t[13], t[16], fg.half_angle, fg.seed, gidx, far, eps,
-          origins, targets, kern)
+    groups = np.diff(gstart)
+    g_local = np.arange(len(g_point)) - np.repeat(gstart[:-1], groups)
+    _rays(x, nn, g_point, g_local, g_ref, g_m, r0[:-1], t[11], t[12], t[13], t[16], fg.half_angle, seed, pid,
+          far, eps, origins, targets, kern)
     blocked = rays.occluded(origins, targets) if nr else np.zeros(0, dtype=bool)
-    vis = _visible_share(g_m, r0[:-1], blocked, kern)
+    sums = _visible_sums(g_m, r0[:-1], blocked, kern)
+    n_pts = len(gstart) - 1
+    ray_point = np.repeat(g_point, g_m)
+    n_blocked = np.bincount(ray_point, weights=blocked, minlength=n_pts)
+    n_cast = np.bincount(ray_point, minlength=n_pts)
+    return sums, g_m, n_blocked, n_cast
+
+
+def _shadow_rays(fg: FinalGather, rays, x, nn, leaf, g_point, g_ref, gstart, wl, k, pid, far, eps):
+    """Per group the factor on its unoccluded light, (W / k) m_g V_g / w_g (W the point's
+    unoccluded light of these groups, m_g the group's rays, V_g the share of them that reach
+    it), the rays cast and how many points took all ``k``.
+
+    Adaptive: every point first casts k/4 rays (at least COARSE_RAYS_MIN). Where they all reach
+    their emitters, or all are blocked, the point keeps that answer (W or 0, whatever the split
+    between its groups); a leaf where any point's rays disagree (a penumbra crosses it) has all
+    its points cast the other 3k/4, pooled with the first."""
     n_pts = len(gstart) - 1
     total = np.bincount(g_point, weights=wl, minlength=n_pts)
-    factor = np.where(wl > 0, total[g_point] / k * g_m * vis / np.maximum(wl, 1e-300), 0.0)
-    return factor, nr
+    k1 = min(k, max(COARSE_RAYS_MIN, k // 4))
+    sums, g_m, n_blocked, n_cast = _cast(fg, rays, x, nn, g_point, g_ref, gstart, wl, k1, pid, far, eps, 0)
+    rays_cast = int(n_cast.sum())
+    if k1 >= k:
+        factor = np.where(wl > 0, total[g_point] / k * g_m * _visible_share(sums, g_m) / np.maximum(wl, 1e-300), 0.0)
+        return factor, rays_cast, n_pts
+    # All first rays reached their emitters: the point sees all of them (factor 1); all
+    # blocked: none (factor 0).
+    factor = np.where((n_blocked == 0)[g_point] & (wl > 0), 1.0, 0.0)
+    mixed = (n_blocked > 0) & (n_blocked < n_cast)
+    # A penumbra some texels of a leaf see may be missed by the first rays of the others (the
+    # rim of a shadow, where one ray in eight is blocked): every texel of that leaf goes on.
+    uniq, inv = np.unique(leaf, return_inverse=True)
+    leaf_mixed = np.zeros(len(uniq), dtype=bool)
+    leaf_mixed[inv[mixed]] = True
+    fine = leaf_mixed[inv] & (n_cast > 0)
+    if np.any(fine):
+        pts = np.nonzero(fine)[0]
+        gsel = fine[g_point]
+        renumber = np.full(n_pts, -1, dtype=np.int64)
+        renumber[pts] = np.arange(len(pts))
+        sub_start = np.concatenate([[0], np.cumsum(np.diff(gstart)[pts])])
+        sub_point = renumber[g_point[gsel]]
+        sub_wl = wl[gsel]
+        sums2, g_m2, _, n_cast2 = _cast(fg, rays, np.ascontiguousarray(x[pts]), np.ascontiguousarray(nn[pts]),
+                                        sub_point, np.ascontiguousarray(g_ref[gsel]), sub_start, sub_wl, k - k1,
+                                        np.ascontiguousarray(pid[pts]), far, eps, 1)
+        m = g_m[gsel] + g_m2
+        vis = _visible_share(sums[gsel] + sums2, m)
+        factor[gsel] = np.where(sub_wl > 0, total[pts][sub_point] / k * m * vis / np.maximum(sub_wl, 1e-300), 0.0)
+        rays_cast += int(n_cast2.sum())
+    return factor, rays_cast, int(fine.sum())
 
 
 def gather_correction(fg: FinalGather, face_ids: np.ndarray, barycentrics: np.ndarray,
@@ -546,7 +604,10 @@ def gather_correction(fg: FinalGather, face_ids: np.ndarray, barycentrics: np.nd
         wl = g_w @ lum
         t2 = time.perf_counter()
         fg.stats.seconds_links += t2 - t1
-        factor, nr = _shadow_rays(fg, rays, x, nn, g_point, g_ref, gstart, wl, fg.rays_per_point, a, far, eps)
+        pid = np.arange(a, b, dtype=np.int64)
+        factor, nr, n_fine = _shadow_rays(fg, rays, x, nn, lf, g_point, g_ref, gstart, wl, fg.rays_per_point,
+                                          pid, far, eps)
+        fg.stats.points_fine += n_fine
         for ch in range(3):
             h_out[:, ch] += np.bincount(g_point, weights=factor * g_w[:, ch], minlength=b - a)
         fg.stats.seconds_shadow_rays += time.perf_counter() - t2
