@@ -167,7 +167,7 @@ def _emitter_tables(sol, links) -> tuple[EmitterTables, np.ndarray]:
 
 
 # ---------------------------------------------------------------------------- kernels
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _hash01(a, b, c):
     """A uniform float in [0,1) from three integers (splitmix64 of their mix)."""
     z = np.uint64(a) * np.uint64(0x9E3779B97F4A7C15) ^ np.uint64(b) * np.uint64(0xBF58476D1CE4E5B9) \
@@ -178,7 +178,7 @@ def _hash01(a, b, c):
     return float(z >> np.uint64(11)) * (1.0 / 9007199254740992.0)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _polygon(r, full, fill, i, y, n, buf, pverts, pnv, pnormal, pcentre, pexit, h_out, g, g_w, g_ref):
     """Polygon row ``r`` seen from point ``i``: proven visible, its light is added to
     ``h_out[i]`` (when not ``fill``); else it is a group (written at row ``g`` when ``fill``).
@@ -271,26 +271,34 @@ def _walk(i, fill, x, nrm, leaf, parent, loff, lemit, lvis, elem_row, patch_row,
 
 
 @njit(cache=True, parallel=True)
-def _count(x, nrm, leaf, parent, loff, lemit, lvis, elem_row, patch_row, whole, slot, poff, plist, conv, pverts,
-           pnv, pnormal, pcentre, pexit, ddir, dirr, h_out):
-    """Groups per point; adds the proven-visible light to ``h_out``."""
+def _walk_points(fill, x, nrm, leaf, parent, loff, lemit, lvis, elem_row, patch_row, whole, slot, poff, plist,
+                 conv, pverts, pnv, pnormal, pcentre, pexit, ddir, dirr, gstart, h_out, groups, g_w, g_ref):
+    """_walk for every point: without ``fill`` the groups per point (into ``groups``) and the
+    proven-visible light (added to ``h_out``); with ``fill`` the groups from row ``gstart[i]``.
+    One kernel for both passes (``fill`` a run-time flag): compiled once."""
+    for i in prange(x.shape[0]):
+        ng = _walk(i, fill, x, nrm, leaf, parent, loff, lemit, lvis, elem_row, patch_row, whole, slot, poff, plist,
+                   conv, pverts, pnv, pnormal, pcentre, pexit, ddir, dirr, h_out, gstart[i], g_w, g_ref)
+        if not fill:
+            groups[i] = ng
+
+
+def _count(x, nrm, leaf, *tables_and_h_out):
+    """Groups per point; adds the proven-visible light to ``h_out`` (the last argument)."""
+    *tables, h_out = tables_and_h_out
     k = x.shape[0]
     groups = np.zeros(k, np.int64)
-    d2 = np.zeros((1, 3))
-    di = np.zeros(1, np.int64)
-    for i in prange(k):
-        groups[i] = _walk(i, False, x, nrm, leaf, parent, loff, lemit, lvis, elem_row, patch_row, whole, slot,
-                          poff, plist, conv, pverts, pnv, pnormal, pcentre, pexit, ddir, dirr, h_out, 0, d2, di)
+    _walk_points(False, x, nrm, leaf, *tables, np.zeros(k, np.int64), h_out, groups, np.zeros((1, 3)),
+                 np.zeros(1, np.int64))
     return groups
 
 
-@njit(cache=True, parallel=True)
-def _groups(x, nrm, leaf, parent, loff, lemit, lvis, elem_row, patch_row, whole, slot, poff, plist, conv, pverts,
-            pnv, pnormal, pcentre, pexit, ddir, dirr, gstart, g_w, g_ref):
-    d2 = np.zeros((1, 3))
-    for i in prange(x.shape[0]):
-        _walk(i, True, x, nrm, leaf, parent, loff, lemit, lvis, elem_row, patch_row, whole, slot, poff, plist,
-              conv, pverts, pnv, pnormal, pcentre, pexit, ddir, dirr, d2, gstart[i], g_w, g_ref)
+def _groups(x, nrm, leaf, *tables_and_rows):
+    """Fills each point's groups from row ``gstart[i]``: unoccluded irradiance ``g_w`` (G,3) and
+    polygon row ``g_ref`` (G,) (the last three arguments)."""
+    *tables, gstart, g_w, g_ref = tables_and_rows
+    _walk_points(True, x, nrm, leaf, *tables, np.ascontiguousarray(gstart), np.zeros((1, 3)),
+                 np.zeros(1, np.int64), g_w, g_ref)
 
 
 @njit(cache=True, parallel=True)

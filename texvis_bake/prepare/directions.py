@@ -46,7 +46,7 @@ def _range_means(facing, area, lo, hi, out):
             out[r, d] = (a - b) / tot
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def bin_weights(wx, wy, wz, dirs, out):
     """Smooth weights (sum 1) of the bins around unit direction w, written into ``out``."""
     tot = 0.0

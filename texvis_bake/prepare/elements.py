@@ -30,7 +30,7 @@ def _child_polygons(verts, nverts, out):
         _children(verts[i], nverts[i] == 4, out[i])
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _children(v, quad, kid):
     """The four children (4,4,3) of polygon ``v`` (4,3) into ``kid``: a quad's at its bilinear
     midpoints, a triangle's at its edge midpoints (the 4th vertex repeats the 3rd)."""
@@ -89,7 +89,7 @@ def element_geometry(verts: np.ndarray, nverts: np.ndarray):
     return centre, area, samples, weights
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _centroid_area(a, b, c, d, is_quad, cen):
     """polygon_centroid_area of one polygon (a,b,c[,d]) into ``cen`` (3,); returns the area."""
     e0, e1, e2 = b[0] - a[0], b[1] - a[1], b[2] - a[2]
@@ -161,7 +161,7 @@ def descend(nverts: np.ndarray, param: np.ndarray) -> tuple[np.ndarray, np.ndarr
     return child, out
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def descend_one(n, a, b, c, n_children, first_child, nverts):
     """Walk a point with parameters a, b, c from node ``n`` down to the leaf containing it, with
     the child numbering of :func:`descend`: (leaf, its parameters a, b, c in the leaf)."""
@@ -215,7 +215,7 @@ def _inverse_bilinear(v, points):
     return out
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def inverse_bilinear_one(q, p0, p1, p2):
     """(u, w) of the point (p0, p1, p2) in the convex planar quad ``q`` (4,3)."""
     u = 0.5

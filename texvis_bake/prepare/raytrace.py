@@ -175,7 +175,7 @@ def _compact_segments(origins, targets, mask, shift, eps):
     return o[:k], d[:k], t[:k], idx[:k]
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def tangent_frame(nx, ny, nz):
     """Two unit vectors (t1, t2) completing the unit vector n to a right-handed frame."""
     if abs(nx) < 0.9:

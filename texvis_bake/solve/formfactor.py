@@ -19,7 +19,7 @@ from numba import njit, prange
 INV_2PI = 1.0 / (2.0 * math.pi)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _clip_to_halfspace(y, n, poly, nv, out):
     """Sutherland-Hodgman clip of polygon ``poly[:nv]`` to (x - y).n > 0; returns vertex count."""
     m = 0

@@ -16,12 +16,12 @@ CLUSTER = 1
 PI = math.pi
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _dot(a, b):
     return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _facing(projected, r, wx, wy, wz, dirs):
     """Area fraction of cluster r facing unit direction w (interpolated between bins)."""
     tot = 0.0
@@ -37,7 +37,7 @@ def _facing(projected, r, wx, wy, wz, dirs):
     return acc / tot if tot > 0.0 else 0.0
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _sampled_max(r, e, samples, sample_n, area):
     """Largest, over the receiver's samples, transfer to the emitter's samples, each standing
     for a quarter of its area (disk-regularised so that near samples stay finite)."""
@@ -61,7 +61,7 @@ def _sampled_max(r, e, samples, sample_n, area):
     return mx
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _box_distance2(lo_a, hi_a, lo_b, hi_b):
     s = 0.0
     for c in range(3):
@@ -70,7 +70,7 @@ def _box_distance2(lo_a, hi_a, lo_b, hi_b):
     return s
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _inside_convex(p, verts, nv, n):
     """Point ``p`` (on the polygon's plane) lies inside the convex polygon (normal ``n``)."""
     for k in range(nv):
@@ -83,7 +83,7 @@ def _inside_convex(p, verts, nv, n):
     return True
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _box_plane_max(lo, hi, p, n):
     """Largest signed distance of box (lo, hi) to the plane through p with normal n."""
     d = 0.0

@@ -19,7 +19,7 @@ from numba import njit, prange
 CLUSTER = 1
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _outside(blo, bhi, slo, shi, lines, nlines, tol):
     """True when box (blo, bhi) lies outside the shaft (union box slo/shi + lines)."""
     for c in range(3):
@@ -84,7 +84,7 @@ def _shaft_lines(rlo, rhi, elo, ehi, lines):
     return n
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _behind(blo, bhi, p, n, tol):
     """True when box (blo, bhi) lies entirely on or behind the plane through p with normal n."""
     d = 0.0
@@ -93,7 +93,7 @@ def _behind(blo, bhi, p, n, tol):
     return d <= tol
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def emitter_box(e, lo, hi, rlo, rhi, dir_direction, far):
     """The emitter end of a shaft: the node's box, or (a directional light ``-e-1``) the
     receiver's box moved ``far`` toward the light."""
@@ -109,14 +109,14 @@ def emitter_box(e, lo, hi, rlo, rhi, dir_direction, far):
     return elo, ehi
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def own_surface(xlo, xhi, r_plo, r_phi, e_plo, e_phi):
     """Node patch range [xlo, xhi) lies within the receiver's or the emitter's (e_plo < 0: a
     directional emitter has none): the link's own surfaces never block it."""
     return (xlo >= r_plo and xhi <= r_phi) or (e_plo >= 0 and xlo >= e_plo and xhi <= e_phi)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def cannot_block(blo, bhi, slo, shi, lines, nl, rc, rn, use_r, ec, en, use_e, tol):
     """True when box (blo, bhi) lies outside the shaft, or on or behind the receiver's plane
     (``use_r``) or the emitter's plane (``use_e``): a ray between the ends cannot meet it."""

@@ -54,7 +54,7 @@ def _locate(tri, bary, want_back, tri_front, tri_back, tri_corner, pt_nverts, pt
             pt_nverts, pt_verts, positions, triangles, patch_node, n_children, first_child, nverts)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def locate_one(t, w0, w1, w2, want_back, tri_front, tri_back, tri_corner, pt_nverts, pt_verts, positions,
                triangles, patch_node, n_children, first_child, nverts):
     """One point of :func:`locate_points` (triangle ``t``, barycentrics w0..w2): its patch side,

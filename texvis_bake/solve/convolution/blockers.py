@@ -26,7 +26,7 @@ MAX_BLOCKERS = 128
 _OPEN_BUDGET = 64
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _depth_range(lo, hi, o, d):
     c = 0.0
     r = 0.0
@@ -36,7 +36,7 @@ def _depth_range(lo, hi, o, d):
     return c - r, c + r
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _box_distance(alo, ahi, blo, bhi):
     s = 0.0
     for k in range(3):
@@ -45,7 +45,7 @@ def _box_distance(alo, ahi, blo, bhi):
     return np.sqrt(s)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _box_far(alo, ahi, blo, bhi):
     s = 0.0
     for k in range(3):
