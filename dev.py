@@ -6,8 +6,9 @@
     python3 dev.py bench [solve|...]                             # benchmarks (not timed tests)
     python3 dev.py run ARGS...                                   # any texvis-bake command
 
-On first use (or when pyproject.toml changed) it creates ./.venv and installs the package with its
-test extras into it; later calls reuse it.
+On first use (or when pyproject.toml changed) it creates ./.venv, installs the package with its
+test extras into it and runs ``texvis-bake warmup`` (compiles the numba kernels a bake needs, about
+two minutes on two cores, so that the first bake starts warm); later calls reuse it.
 """
 from __future__ import annotations
 
@@ -41,6 +42,8 @@ def _ensure_env() -> Path:
     print("[dev] installing texvis-bake and its dependencies (first use only)", file=sys.stderr)
     subprocess.check_call([py, "-m", "pip", "install", "--quiet", "--upgrade", "pip"])
     subprocess.check_call([py, "-m", "pip", "install", "--quiet", "-e", f"{ROOT}[test]"])
+    print("[dev] compiling the kernels a bake needs (texvis-bake warmup, first use only)", file=sys.stderr)
+    subprocess.check_call([py, "-m", "texvis_bake", "warmup", "-q"], cwd=ROOT)
     STAMP.write_text(want)
     return _venv_python()
 

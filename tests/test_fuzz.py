@@ -3,7 +3,7 @@
 Every mutation (bytes flipped, spans deleted or duplicated, numbers replaced by absurd values,
 files truncated) of a USD text/binary file, a glTF/GLB and an OBJ goes through ``read_scene``;
 any other exception, or a scene with non-finite arrays, is a failure. A short run is part of
-the suite; a longer one (documented in the README) is
+the suite; a longer one (documented in docs/accuracy.md) is
 
     TEXVIS_FUZZ_EXAMPLES=5000 python3 dev.py test tests/test_fuzz.py
 """

@@ -99,7 +99,7 @@ def test_mitsuba_agrees_with_the_preview_of_the_cornell_bake(samples_dir, tmp_pa
     baked = tmp_path / "cornell.usdc"
     assert main(["bake", str(samples_dir / "cornell_box.usda"), "-o", str(baked), "-q"]) == 0
     r = compare(samples_dir / "cornell_box.usda", baked, tmp_path / "mts", spp=256, block=8)
-    # Measured at 1024 spp / 4x4 blocks: mean 5.9 %, median 3.4 % (the README); here with less
+    # Measured at 1024 spp / 4x4 blocks: mean 2.1 %, median 0.9 % (samples/sweeps/cornell_box); here with less
     # sampling, bounds that catch a broken conversion, camera or unit.
     assert r["mean_relative_error"] < 0.08 and r["median_relative_error"] < 0.05, r
     assert r["lit_blocks"] > 200

@@ -60,6 +60,11 @@ def build_parser() -> argparse.ArgumentParser:
                     help="exposure in stops (display value x 2^EV; 0: display white = 1.0)")
     pv.add_argument("--size", default="512x512", metavar="WxH", help="image size in pixels (default 512x512)")
     pv.add_argument("--overwrite", action="store_true", help="replace an existing image")
+    wu = sub.add_parser("warmup", help="compile the kernels a bake needs, ahead of the first bake (run once after "
+                   "installing, e.g. in a container image)",
+                   description="Bake a small generated room in a temporary folder so that numba compiles and "
+                   "caches every kernel a bake uses; later bakes start warm.")
+    wu.add_argument("-q", "--quiet", action="store_true", help="no progress lines")
     sw = sub.add_parser("sweep", help="bake a scene at several qualities with and without convolution links: "
                         "error against time (CSV, Markdown, plot)")
     sw.add_argument("scene", help="input scene")
@@ -156,6 +161,16 @@ def main(argv: list[str] | None = None) -> int:
                       f"{h['links']['total']:,} links ({conv} convolution), {steps}, {r['times_s']['total']:.2f} s")
                 for w in r.get("lightmap", {}).get("warnings", []):
                     print(f"texvis-bake: warning: {w}", file=sys.stderr)
+            return 0
+        if args.command == "warmup":
+            import time
+
+            from .warmup import warm_up
+
+            t0 = time.perf_counter()
+            info = warm_up(None if args.quiet else (lambda m: print(f"texvis-bake: {m}", file=sys.stderr)))
+            print(f"warm-up: {info['kernels_compiled']} kernels compiled or loaded from the cache in "
+                  f"{time.perf_counter() - t0:.1f} s")
             return 0
         if args.command == "preview":
             from .preview.render import parse_size, preview_file

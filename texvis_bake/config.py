@@ -169,7 +169,7 @@ class LightmapOptions:
     lightmap: str = param(
         "", "", "Write the lightmap here (.exr, linear float irradiance W/m^2) and an 8-bit sRGB "
         "PNG beside it. Default: OUT_lightmap.exr beside a .usda/.usdc/.gltf output; only inside "
-        "a .usdz or .glb. See the README for the encoding.")
+        "a .usdz or .glb. See docs/pipelines.md for the encoding.")
     texels_per_m: float | None = param(
         None, "1/m", "Lightmap texel density. Default: about a 1024^2 atlas for the scene's "
         "receiving area; lowered when the charts would not fit atlas_max_size.", minimum=1e-9)
@@ -323,6 +323,6 @@ def load_pipeline(path: str | Path) -> list[BakeJob]:
 
 
 def describe(cls: type) -> list[tuple[str, str, str, Any]]:
-    """(name, unit, doc, default) of each parameter of ``cls``: for --help and the README."""
+    """(name, unit, doc, default) of each parameter of ``cls``: for --help and docs/pipelines.md."""
     return [(f.name, f.metadata.get("unit", ""), f.metadata.get("doc", ""), f.default)
             for f in fields(cls) if "doc" in f.metadata]

@@ -1,6 +1,6 @@
 """Lightmap image files through OpenImageIO: linear float EXR and 8-bit sRGB PNG, both atomic.
 
-PNG encoding (documented in the README): ``png = srgb(min(E / scale_w_m2, 1))`` per channel,
+PNG encoding (documented in docs/pipelines.md): ``png = srgb(min(E / scale_w_m2, 1))`` per channel,
 ``E`` the EXR's linear irradiance; ``scale_w_m2`` is stored in the PNG's metadata
 (``texvis:scale_w_m2``) and in the bake report, and a renderer recovers ``E = linear(png) * scale``.
 """

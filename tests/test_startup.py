@@ -1,0 +1,68 @@
+"""First contact: importing compiles nothing, ``--help`` is quick, ``warmup`` compiles what a
+bake needs (texvis_bake.warmup)."""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+
+IMPORT_ALL = """
+import importlib, pkgutil, texvis_bake
+for m in pkgutil.walk_packages(texvis_bake.__path__, "texvis_bake."):
+    if m.name.endswith("__main__"):
+        continue
+    importlib.import_module(m.name)
+from texvis_bake.warmup import compiled_kernels, kernels
+print(len(kernels()), compiled_kernels())
+"""
+
+
+def _run(code: str, env_extra: dict | None = None) -> str:
+    env = {**os.environ, **(env_extra or {})}
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                          env=env).stdout
+
+
+def test_importing_every_module_compiles_nothing():
+    """Kernels compile (or load from numba's cache) on first use only: a module that called one
+    at import would make every command, ``--help`` included, pay for it."""
+    n_kernels, compiled = map(int, _run(IMPORT_ALL).split())
+    assert n_kernels > 30                      # the walk found the kernels
+    assert compiled == 0
+
+
+def test_help_is_quick():
+    """``texvis-bake --help`` imports no solver module (measured 0.2-0.3 s)."""
+    t0 = time.perf_counter()
+    out = subprocess.run([sys.executable, "-m", "texvis_bake", "--help"], capture_output=True, text=True, check=True)
+    elapsed = time.perf_counter() - t0
+    assert "warmup" in out.stdout
+    assert elapsed < 5.0, elapsed              # generous for a loaded CI machine; the target is 1 s
+    loaded = _run("import sys, texvis_bake.cli; print(' '.join(m for m in sys.modules if m.startswith('texvis_bake')))")
+    assert "texvis_bake.solve" not in loaded and "numba" not in _run(
+        "import sys, texvis_bake.cli; print(' '.join(sys.modules))").split()
+
+
+WARM_THEN_BAKE = """
+import os, sys, tempfile
+from texvis_bake.warmup import compiled_kernels, warm_up
+from texvis_bake.config import BakeJob
+from texvis_bake.pipeline import run_bake
+info = warm_up()
+before = compiled_kernels()
+d = tempfile.mkdtemp()
+run_bake(BakeJob(scene=sys.argv[1], output=os.path.join(d, "cornell.usdc")))
+print(before, compiled_kernels(), info["seconds"]["bake"])
+"""
+
+
+def test_warmup_compiles_every_kernel_a_bake_needs(samples_dir, tmp_path):
+    """After ``warm_up`` (the generated room) a bake of the Cornell sample, with its convolution
+    links, ray transport and final gather, needs no kernel signature the warm-up did not make."""
+    env = {**os.environ, "HOME": str(tmp_path), "XDG_CACHE_HOME": str(tmp_path / "cache")}
+    out = subprocess.run([sys.executable, "-c", WARM_THEN_BAKE, str(samples_dir / "cornell_box.usda")],
+                         capture_output=True, text=True, check=True, env=env).stdout.split()
+    before, after = int(out[0]), int(out[1])
+    assert before > 25
+    assert after == before, f"{after - before} kernel signatures compiled after the warm-up"
