@@ -29,6 +29,15 @@ def _venv_python() -> Path:
     return VENV / ("Scripts/python.exe" if os.name == "nt" else "bin/python")
 
 
+def _quiet(cmd: list[str]) -> None:
+    """Run an installer step, showing its output only when it fails (pip passes the build
+    backend's informational notices through even with --quiet)."""
+    done = subprocess.run(cmd, capture_output=True, text=True)
+    if done.returncode != 0:
+        sys.stderr.write(done.stdout + done.stderr)
+        sys.exit(f"[dev] failed: {' '.join(cmd)}")
+
+
 def _ensure_env() -> Path:
     if sys.version_info < (3, 11):
         sys.exit(f"texvis-bake needs Python >= 3.11, this is {sys.version.split()[0]}")
@@ -40,8 +49,8 @@ def _ensure_env() -> Path:
         venv.EnvBuilder(with_pip=True).create(VENV)
     py = str(_venv_python())
     print("[dev] installing texvis-bake and its dependencies (first use only)", file=sys.stderr)
-    subprocess.check_call([py, "-m", "pip", "install", "--quiet", "--upgrade", "pip"])
-    subprocess.check_call([py, "-m", "pip", "install", "--quiet", "-e", f"{ROOT}[test]"])
+    _quiet([py, "-m", "pip", "install", "--quiet", "--upgrade", "pip"])
+    _quiet([py, "-m", "pip", "install", "--quiet", "-e", f"{ROOT}[test]"])
     print("[dev] compiling the kernels a bake needs (texvis-bake warmup, first use only)", file=sys.stderr)
     subprocess.check_call([py, "-m", "texvis_bake", "warmup", "-q"], cwd=ROOT)
     STAMP.write_text(want)

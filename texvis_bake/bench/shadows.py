@@ -55,8 +55,8 @@ def conv_link(repeat: int = 30) -> dict:
 
 def _penumbra_points(scene, rays, n: int, seed: int = 3):
     """Surface points (tri, bary) in penumbra and their blocked fraction of direct light
-    (512 rays per point, :func:`texvis_bake.evaluate.reference.blocked_fraction`)."""
-    from ..evaluate.reference import blocked_fraction
+    (512 rays per point, :func:`texvis_bake.evaluate.reference_sets.blocked_fraction`)."""
+    from ..evaluate.reference_sets import blocked_fraction
     from ..reference import sample_surface_points
 
     emit = scene.tri_exitance().max(axis=1) > 0

@@ -1,4 +1,4 @@
-"""Error figures of a bake against a :class:`~texvis_bake.evaluate.reference.ReferenceSet`.
+"""Error figures of a bake against a :class:`~texvis_bake.evaluate.reference_sets.ReferenceSet`.
 
 All on luminance (Rec. 709) of radiosity B, W/m^2:
 

@@ -28,7 +28,7 @@ from ..config import SolverConfig, quality_factor, quality_level
 from ..errors import ConfigError
 from .edges import BAND_NAMES, distance_bands, edge_distance
 from .metrics import error_figures, lightmap_radiosity
-from .reference import reference_set
+from .reference_sets import reference_set
 
 DEFAULT_QUALITIES = ("draft", "low", "medium", "high")
 COLUMNS = ["quality", "q", "method", "seconds", "solve_s", "lightmap_s", "mean_rel", "p95_rel", "bias",
