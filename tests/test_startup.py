@@ -66,3 +66,21 @@ def test_warmup_compiles_every_kernel_a_bake_needs(samples_dir, tmp_path):
     before, after = int(out[0]), int(out[1])
     assert before > 25
     assert after == before, f"{after - before} kernel signatures compiled after the warm-up"
+
+
+def test_plain_progress_prints_one_line_per_stage(samples_dir, tmp_path):
+    """``--progress plain`` (for logs): a line per stage as it starts, no carriage returns."""
+    from texvis_bake.cli import main
+
+    import contextlib
+    import io
+
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err):
+        assert main(["bake", str(samples_dir / "occluder_floor.usda"), "-o", str(tmp_path / "o.usdc"),
+                     "--quality", "draft", "--progress", "plain"]) == 0
+    lines = err.getvalue().splitlines()
+    assert "\r" not in err.getvalue()
+    for stage in ("loading", "preparing hierarchy", "solving", "lightmap atlas", "lightmap texels", "writing"):
+        assert any(stage in line for line in lines), (stage, lines)
+    assert all(line.startswith("[texvis-bake ") for line in lines)

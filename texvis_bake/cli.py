@@ -46,7 +46,10 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--config", help="pipeline file (TOML) with [bake], [load], [solver] sections; "
                    "command-line options override it")
     b.add_argument("--overwrite", action="store_true", default=None, help="replace existing outputs")
-    b.add_argument("-q", "--quiet", action="store_true", help="no progress display")
+    b.add_argument("-q", "--quiet", action="store_true", help="no progress display (--progress none)")
+    b.add_argument("--progress", choices=["auto", "line", "plain", "none"], default="auto",
+                   help="auto: a self-overwriting line on a terminal, nothing otherwise; line: always that line; "
+                   "plain: one line per stage and one every 30 s within a long stage (for logs); none")
     _add_params(b, LoadOptions, "scene loading")
     _add_params(b, SolverConfig, "solver (SI units; 'auto' defaults scale with the scene)")
     _add_params(b, LightmapOptions, "lightmap atlas")
@@ -150,7 +153,7 @@ def main(argv: list[str] | None = None) -> int:
             from .progress import Progress
 
             for job in _jobs_from_args(args):
-                result = run_bake(job, Progress(False if args.quiet else None))
+                result = run_bake(job, Progress(style="none" if args.quiet else args.progress))
                 r = result.report
                 h = r["hierarchy"]
                 conv = r["effects"]["convolution"]["links"]

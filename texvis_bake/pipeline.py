@@ -92,6 +92,7 @@ def run_bake(job: BakeJob, progress: Progress | None = None, scene=None) -> Bake
         times["prepare"] = time.perf_counter() - t
         t = time.perf_counter()
         budget.check("preparing the hierarchy", 0, prepared.hierarchy.nodes.n)
+        progress.update(f"solving ({prepared.hierarchy.nodes.n:,} nodes)", force=True)
         solution = solve(prepared, job.solver, progress=progress.update, budget=budget)
         times["solve"] = time.perf_counter() - t
         lightmap_info = lm = None

@@ -451,6 +451,8 @@ def solve(prepared: Prepared, cfg: SolverConfig, progress=None, budget: Budget |
     state.grow()
     texture_source_b = None
     if cfg.indirect == "rays":
+        if progress:
+            progress(f"indirect light: tracing rays from {int((h.nodes.n_children[:h.nodes.n] == 0).sum()):,} leaves")
         texture_source_b = _rays_indirect(prepared, cfg, params, state, links, textures, stats, budget)
     else:
         # Residual: one more sweep measures how far the answer is from a fixed point.
