@@ -8,7 +8,7 @@
 
 On first use (or when pyproject.toml changed) it creates ./.venv, installs the package with its
 test extras into it and runs ``texvis-bake warmup`` (compiles the numba kernels a bake needs, about
-two minutes on two cores, so that the first bake starts warm); later calls reuse it.
+1.5 minutes on two cores, so that the first bake starts warm); later calls reuse it.
 """
 from __future__ import annotations
 

@@ -2,7 +2,7 @@
 
 Kernels are compiled on first use and cached (``cache=True``) beside their modules in
 ``__pycache__`` or, where the package directory is read-only, in numba's per-user cache
-(``NUMBA_CACHE_DIR`` overrides both). On a fresh install the first bake would spend about two
+(``NUMBA_CACHE_DIR`` overrides both). On a fresh install the first bake would spend about 1.5
 minutes compiling; ``python3 dev.py`` runs this right after installing, and container images
 should run it at build time (``RUN texvis-bake warmup``) so that every bake starts warm.
 
