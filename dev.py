@@ -52,7 +52,8 @@ def _ensure_env() -> Path:
     _quiet([py, "-m", "pip", "install", "--quiet", "--upgrade", "pip"])
     _quiet([py, "-m", "pip", "install", "--quiet", "-e", f"{ROOT}[test]"])
     print("[dev] compiling the kernels a bake needs (texvis-bake warmup, first use only)", file=sys.stderr)
-    subprocess.check_call([py, "-m", "texvis_bake", "warmup", "-q"], cwd=ROOT)
+    if subprocess.call([py, "-m", "texvis_bake", "warmup", "-q"], cwd=ROOT) != 0:
+        print("[dev] warning: the warm-up failed; the first bake will compile the kernels itself", file=sys.stderr)
     STAMP.write_text(want)
     return _venv_python()
 
