@@ -179,10 +179,9 @@ def _hash01(a, b, c):
 
 
 @njit(cache=True)
-def _polygon(r, full, fill, i, y, n, buf, pverts, pnv, pnormal, pcentre, pexit, h_out, g, g_w, g_ref):
+def _polygon(r, full, i, y, n, buf, pverts, pnv, pnormal, pcentre, pexit, h_out, g, g_w, g_ref):
     """Polygon row ``r`` seen from point ``i``: proven visible, its light is added to
-    ``h_out[i]`` (when not ``fill``); else it is a group (written at row ``g`` when ``fill``).
-    Returns 1 for a group, else 0."""
+    ``h_out[i]``; else it is a group, written at row ``g``. Returns 1 for a group, else 0."""
     ce = pcentre[r]
     ne = pnormal[r]
     if (y[0] - ce[0]) * ne[0] + (y[1] - ce[1]) * ne[1] + (y[2] - ce[2]) * ne[2] <= 0.0:
@@ -191,27 +190,25 @@ def _polygon(r, full, fill, i, y, n, buf, pverts, pnv, pnormal, pcentre, pexit, 
     if f <= 0.0:
         return 0
     if full:
-        if not fill:
-            for ch in range(3):
-                h_out[i, ch] += f * pexit[r, ch]
-        return 0
-    if fill:
         for ch in range(3):
-            g_w[g, ch] = f * pexit[r, ch]
-        g_ref[g] = r
+            h_out[i, ch] += f * pexit[r, ch]
+        return 0
+    for ch in range(3):
+        g_w[g, ch] = f * pexit[r, ch]
+    g_ref[g] = r
     return 1
 
 
 @njit(cache=True)
-def _walk(i, fill, x, nrm, leaf, parent, loff, lemit, lvis, elem_row, patch_row, whole, slot, poff, plist,
+def _walk(i, x, nrm, leaf, parent, loff, lemit, lvis, elem_row, patch_row, whole, slot, poff, plist,
           conv, pverts, pnv, pnormal, pcentre, pexit, ddir, dirr, h_out, g0, g_w, g_ref):
     """The links of point ``i``'s leaf and its ancestors. The links to parts of one emitting
     patch partition it (one link covers each pair of points), so their exact form factors sum to
     the patch's: such parts are merged into one polygon per patch (visible for certain only when
-    every part was). Proven-visible light is added to ``h_out[i]`` (when not ``fill``); with
-    ``fill`` each partly visible polygon or directional light is written as a group from row
-    ``g0``: its unoccluded irradiance ``g_w`` and ``g_ref`` (polygon row, or -1-d for directional
-    light d). Returns the number of groups."""
+    every part was). Proven-visible light is added to ``h_out[i]``; each partly visible polygon
+    or directional light is written as a group from row ``g0`` (at most :func:`_bound` rows): its
+    unoccluded irradiance ``g_w`` and ``g_ref`` (polygon row, or -1-d for directional light d).
+    Returns the number of groups."""
     ng = 0
     y = x[i]
     n = nrm[i]
@@ -230,14 +227,12 @@ def _walk(i, fill, x, nrm, leaf, parent, loff, lemit, lvis, elem_row, patch_row,
                 if c <= 0.0:
                     continue
                 if full:
-                    if not fill:
-                        for ch in range(3):
-                            h_out[i, ch] += c * dirr[d, ch]
-                    continue
-                if fill:
                     for ch in range(3):
-                        g_w[g0 + ng, ch] = c * dirr[d, ch]
-                    g_ref[g0 + ng] = -1 - d
+                        h_out[i, ch] += c * dirr[d, ch]
+                    continue
+                for ch in range(3):
+                    g_w[g0 + ng, ch] = c * dirr[d, ch]
+                g_ref[g0 + ng] = -1 - d
                 ng += 1
                 continue
             r = elem_row[e]
@@ -245,7 +240,7 @@ def _walk(i, fill, x, nrm, leaf, parent, loff, lemit, lvis, elem_row, patch_row,
                 sl = slot[e]
                 if sl >= 0:          # a cluster covers its patches whole
                     for k in range(poff[sl], poff[sl + 1]):
-                        ng += _polygon(plist[k], full, fill, i, y, n, buf, pverts, pnv, pnormal, pcentre, pexit,
+                        ng += _polygon(plist[k], full, i, y, n, buf, pverts, pnv, pnormal, pcentre, pexit,
                                        h_out, g0 + ng, g_w, g_ref)
                 continue
             pr = patch_row[e]
@@ -261,44 +256,61 @@ def _walk(i, fill, x, nrm, leaf, parent, loff, lemit, lvis, elem_row, patch_row,
                     merged_full[n_merged] = full
                     n_merged += 1
                     continue
-            ng += _polygon(r, full, fill, i, y, n, buf, pverts, pnv, pnormal, pcentre, pexit, h_out, g0 + ng,
+            ng += _polygon(r, full, i, y, n, buf, pverts, pnv, pnormal, pcentre, pexit, h_out, g0 + ng,
                            g_w, g_ref)
         node = parent[node]
     for j in range(n_merged):
-        ng += _polygon(merged[j], merged_full[j], fill, i, y, n, buf, pverts, pnv, pnormal, pcentre, pexit, h_out,
+        ng += _polygon(merged[j], merged_full[j], i, y, n, buf, pverts, pnv, pnormal, pcentre, pexit, h_out,
                        g0 + ng, g_w, g_ref)
     return ng
 
 
 @njit(cache=True, parallel=True)
-def _walk_points(fill, x, nrm, leaf, parent, loff, lemit, lvis, elem_row, patch_row, whole, slot, poff, plist,
+def _bound(leaf, parent, loff, lemit, elem_row, slot, poff):
+    """(k,) the most groups each point's walk can write: one per link to an element or a
+    directional light, a cluster's emitting patches per link to it (merging parts only lowers
+    it)."""
+    k = leaf.shape[0]
+    out = np.zeros(k, np.int64)
+    for i in prange(k):
+        node = leaf[i]
+        m = 0
+        while node >= 0:
+            for li in range(loff[node], loff[node + 1]):
+                e = lemit[li]
+                if e < 0 or elem_row[e] >= 0:
+                    m += 1
+                elif slot[e] >= 0:
+                    m += poff[slot[e] + 1] - poff[slot[e]]
+            node = parent[node]
+        out[i] = m
+    return out
+
+
+@njit(cache=True, parallel=True)
+def _walk_points(x, nrm, leaf, parent, loff, lemit, lvis, elem_row, patch_row, whole, slot, poff, plist,
                  conv, pverts, pnv, pnormal, pcentre, pexit, ddir, dirr, gstart, h_out, groups, g_w, g_ref):
-    """_walk for every point: without ``fill`` the groups per point (into ``groups``) and the
-    proven-visible light (added to ``h_out``); with ``fill`` the groups from row ``gstart[i]``.
-    One kernel for both passes (``fill`` a run-time flag): compiled once."""
+    """_walk for every point: its groups from row ``gstart[i]`` (room for :func:`_bound` of
+    them), their number into ``groups``, the proven-visible light added to ``h_out``."""
     for i in prange(x.shape[0]):
-        ng = _walk(i, fill, x, nrm, leaf, parent, loff, lemit, lvis, elem_row, patch_row, whole, slot, poff, plist,
-                   conv, pverts, pnv, pnormal, pcentre, pexit, ddir, dirr, h_out, gstart[i], g_w, g_ref)
-        if not fill:
-            groups[i] = ng
+        groups[i] = _walk(i, x, nrm, leaf, parent, loff, lemit, lvis, elem_row, patch_row, whole, slot, poff,
+                          plist, conv, pverts, pnv, pnormal, pcentre, pexit, ddir, dirr, h_out, gstart[i], g_w,
+                          g_ref)
 
 
-def _count(x, nrm, leaf, *tables_and_h_out):
-    """Groups per point; adds the proven-visible light to ``h_out`` (the last argument)."""
-    *tables, h_out = tables_and_h_out
-    k = x.shape[0]
-    groups = np.zeros(k, np.int64)
-    _walk_points(False, x, nrm, leaf, *tables, np.zeros(k, np.int64), h_out, groups, np.zeros((1, 3)),
-                 np.zeros(1, np.int64))
-    return groups
-
-
-def _groups(x, nrm, leaf, *tables_and_rows):
-    """Fills each point's groups from row ``gstart[i]``: unoccluded irradiance ``g_w`` (G,3) and
-    polygon row ``g_ref`` (G,) (the last three arguments)."""
-    *tables, gstart, g_w, g_ref = tables_and_rows
-    _walk_points(True, x, nrm, leaf, *tables, np.ascontiguousarray(gstart), np.zeros((1, 3)),
-                 np.zeros(1, np.int64), g_w, g_ref)
+def _point_groups(x, nrm, leaf, tables, h_out):
+    """Every point's partly visible groups in one walk over its links (room reserved by their
+    bound, then compacted): (groups per point (k,), unoccluded irradiance (G,3), polygon row or
+    -1-d (G,)); the proven-visible light is added to ``h_out``."""
+    t = tables
+    bound = _bound(leaf, t[0], t[1], t[2], t[4], t[7], t[8])
+    start = np.concatenate([[0], np.cumsum(bound)])
+    g_w = np.zeros((int(start[-1]), 3))
+    g_ref = np.zeros(int(start[-1]), np.int64)
+    groups = np.zeros(len(leaf), np.int64)
+    _walk_points(x, nrm, leaf, *tables, np.ascontiguousarray(start[:-1]), h_out, groups, g_w, g_ref)
+    rows = np.repeat(start[:-1], groups) + (np.arange(int(groups.sum())) - np.repeat(np.cumsum(groups) - groups, groups))
+    return groups, g_w[rows], g_ref[rows]
 
 
 @njit(cache=True, parallel=True)
@@ -602,12 +614,9 @@ def gather_correction(fg: FinalGather, face_ids: np.ndarray, barycentrics: np.nd
         lf = np.ascontiguousarray(node[a:b])
         h_out = np.zeros((b - a, 3))
         t1 = time.perf_counter()
-        groups = _count(x, nn, lf, *fg.tables, h_out)
+        groups, g_w, g_ref = _point_groups(x, nn, lf, fg.tables, h_out)
         gstart = np.concatenate([[0], np.cumsum(groups)])
         ng = int(gstart[-1])
-        g_w = np.zeros((ng, 3))
-        g_ref = np.zeros(ng, np.int64)
-        _groups(x, nn, lf, *fg.tables, gstart[:-1], g_w, g_ref)
         g_point = np.repeat(np.arange(b - a), groups)
         wl = g_w @ lum
         t2 = time.perf_counter()
