@@ -84,3 +84,19 @@ def test_plain_progress_prints_one_line_per_stage(samples_dir, tmp_path):
     for stage in ("loading", "preparing hierarchy", "solving", "lightmap atlas", "lightmap texels", "writing"):
         assert any(stage in line for line in lines), (stage, lines)
     assert all(line.startswith("[texvis-bake ") for line in lines)
+
+
+def test_the_packaged_occluder_scene_is_the_occluder_sample(samples_dir):
+    """bench shadows builds its occluder scene in the package; it is the sample file's scene."""
+    import numpy as np
+
+    from texvis_bake.bench.occluder import make_occluder_floor
+    from texvis_bake.io import read_scene
+
+    made, read = make_occluder_floor(), read_scene(samples_dir / "occluder_floor.usda")
+    assert made.object_names == read.object_names and made.material_names == read.material_names
+    np.testing.assert_allclose(made.triangle_vertices(), read.triangle_vertices(), atol=1e-6)
+    for name in ("tri_object", "tri_material", "tri_double_sided", "tri_source_face", "object_is_light"):
+        np.testing.assert_array_equal(getattr(made, name), getattr(read, name), err_msg=name)
+    np.testing.assert_allclose(made.material_reflectance, read.material_reflectance, atol=1e-6)
+    np.testing.assert_allclose(made.material_exitance, read.material_exitance, rtol=1e-9)

@@ -81,12 +81,9 @@ def _scene(name: str):
         from .office import make_office
 
         return make_office(), "office (11,242 triangles, 2 area lights, furniture)"
-    from pathlib import Path
+    from .occluder import make_occluder_floor
 
-    from ..io import read_scene
-
-    path = Path(__file__).resolve().parents[2] / "samples" / "occluder_floor.usda"
-    return read_scene(path), "occluder sample (a floating blocker over a floor, 1 area light)"
+    return make_occluder_floor(), "occluder (samples/occluder_floor.usda: a floating blocker over a floor, 1 area light)"
 
 
 METRICS = (("direct", "direct light (the shadows)"), ("total", "total radiosity"))
