@@ -531,6 +531,11 @@ def _cast(fg: FinalGather, rays, x, nn, g_point, g_ref, gstart, wl, k, pid, far,
     return sums, g_m, n_blocked, n_cast
 
 
+def _factor(total_g: np.ndarray, m: np.ndarray, vis: np.ndarray, wl: np.ndarray, k: int) -> np.ndarray:
+    """(W / k) m_g V_g / w_g per group (0 where the group carries no light)."""
+    return np.where(wl > 0, total_g / k * m * vis / np.maximum(wl, 1e-300), 0.0)
+
+
 def _shadow_rays(fg: FinalGather, rays, x, nn, leaf, g_point, g_ref, gstart, wl, k, pid, far, eps):
     """Per group the factor on its unoccluded light, (W / k) m_g V_g / w_g (W the point's
     unoccluded light of these groups, m_g the group's rays, V_g the share of them that reach
@@ -546,8 +551,7 @@ def _shadow_rays(fg: FinalGather, rays, x, nn, leaf, g_point, g_ref, gstart, wl,
     sums, g_m, n_blocked, n_cast = _cast(fg, rays, x, nn, g_point, g_ref, gstart, wl, k1, pid, far, eps, 0)
     rays_cast = int(n_cast.sum())
     if k1 >= k:
-        factor = np.where(wl > 0, total[g_point] / k * g_m * _visible_share(sums, g_m) / np.maximum(wl, 1e-300), 0.0)
-        return factor, rays_cast, n_pts
+        return _factor(total[g_point], g_m, _visible_share(sums, g_m), wl, k), rays_cast, n_pts
     # All first rays reached their emitters: the point sees all of them (factor 1); all
     # blocked: none (factor 0).
     factor = np.where((n_blocked == 0)[g_point] & (wl > 0), 1.0, 0.0)
@@ -570,8 +574,7 @@ def _shadow_rays(fg: FinalGather, rays, x, nn, leaf, g_point, g_ref, gstart, wl,
                                         sub_point, np.ascontiguousarray(g_ref[gsel]), sub_start, sub_wl, k - k1,
                                         np.ascontiguousarray(pid[pts]), far, eps, 1)
         m = g_m[gsel] + g_m2
-        vis = _visible_share(sums[gsel] + sums2, m)
-        factor[gsel] = np.where(sub_wl > 0, total[pts][sub_point] / k * m * vis / np.maximum(sub_wl, 1e-300), 0.0)
+        factor[gsel] = _factor(total[pts][sub_point], m, _visible_share(sums[gsel] + sums2, m), sub_wl, k)
         rays_cast += int(n_cast2.sum())
     return factor, rays_cast, int(fine.sum())
 
