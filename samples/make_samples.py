@@ -13,6 +13,11 @@ occluder_floor.usda  A 2 m floor, a 0.5 m square occluder 0.5 m above it and a 0
 office.usda        The furnished office of texvis_bake.bench.office (8 x 6 x 3 m, 11k triangles:
                    tiled floor, desks, chairs, monitors, a shelf, a cabinet) under two 1.2 x 0.6 m
                    RectLights: shadows of every sharpness, for convolution links. Meters.
+window_room.usda   A 4 x 2.7 x 3 m room lit only through a 1.2 x 1.1 m window (a mullion cross in a
+                   20 cm reveal) by a constant DomeLight (a uniform overcast sky), with a table.
+window_room_sky.usda  The same room under a textured DomeLight: window_room_sky.exr, a 256 x 128
+                   lat-long clear sky (blue zenith, bright horizon, dark ground) with a sun at 30
+                   degrees elevation shining through the window onto the floor. Meters.
 """
 from __future__ import annotations
 
@@ -181,9 +186,99 @@ def office(path: Path) -> None:
     stage.GetRootLayer().Save()
 
 
+ROOM = (4.0, 2.7, 3.0)                     # x, y (up), z in meters; the window is in the z = 0 wall
+WINDOW = (1.4, 2.6, 0.9, 2.0)              # x0, x1, y0, y1 of the opening
+REVEAL = 0.2                               # wall thickness at the opening (m)
+SUN_TO = np.array([0.35, 0.5, -0.79])      # toward the sun: 30 degrees up, outside the window
+
+
+def _quad_mesh(stage, path, quads, material, inward_to=None, outward_from=None):
+    pts = np.asarray(quads, dtype=np.float64).reshape(-1, 3)
+    faces = [tuple(range(4 * i, 4 * i + 4)) for i in range(len(quads))]
+    return _mesh(stage, path, pts, faces, material, inward_to=inward_to, outward_from=outward_from)
+
+
+def _box_quads(lo, hi):
+    (x0, y0, z0), (x1, y1, z1) = lo, hi
+    return [[(x0, y0, z0), (x1, y0, z0), (x1, y1, z0), (x0, y1, z0)],
+            [(x0, y0, z1), (x1, y0, z1), (x1, y1, z1), (x0, y1, z1)],
+            [(x0, y0, z0), (x0, y1, z0), (x0, y1, z1), (x0, y0, z1)],
+            [(x1, y0, z0), (x1, y1, z0), (x1, y1, z1), (x1, y0, z1)],
+            [(x0, y0, z0), (x1, y0, z0), (x1, y0, z1), (x0, y0, z1)],
+            [(x0, y1, z0), (x1, y1, z0), (x1, y1, z1), (x0, y1, z1)]]
+
+
+def _oriented_box(stage, path, lo, hi, material, drop_bottom=False):
+    """A closed box as one mesh, faces outward (``drop_bottom`` leaves out the face at y0)."""
+    quads = _box_quads(lo, hi)
+    if drop_bottom:
+        quads = quads[:4] + quads[5:]
+    return _quad_mesh(stage, path, quads, material, outward_from=(np.add(lo, hi) / 2))
+
+
+def window_room(path: Path, texture: str | None = None) -> None:
+    root = "/window_room"
+    what = "a textured DomeLight (a clear sky with a sun)" if texture else "a constant DomeLight (overcast)"
+    stage = _new_stage(path, f"A room lit through a window by {what}. Meters.", 1.0, root)
+    white = _material(stage, root, "white", (0.75, 0.75, 0.72))
+    floor_m = _material(stage, root, "floor", (0.45, 0.35, 0.25))
+    frame_m = _material(stage, root, "frame", (0.6, 0.6, 0.6))
+    wx, wy, wz = ROOM
+    x0, x1, y0, y1 = WINDOW
+    centre = (wx / 2, wy / 2, wz / 2)
+    _quad_mesh(stage, f"{root}/floor", [[(0, 0, 0), (wx, 0, 0), (wx, 0, wz), (0, 0, wz)]], floor_m, inward_to=centre)
+    walls = [[(0, wy, 0), (wx, wy, 0), (wx, wy, wz), (0, wy, wz)],           # ceiling
+             [(0, 0, wz), (wx, 0, wz), (wx, wy, wz), (0, wy, wz)],           # back
+             [(0, 0, 0), (0, wy, 0), (0, wy, wz), (0, 0, wz)],               # left
+             [(wx, 0, 0), (wx, wy, 0), (wx, wy, wz), (wx, 0, wz)],           # right
+             # the window wall around its opening
+             [(0, 0, 0), (wx, 0, 0), (wx, y0, 0), (0, y0, 0)],
+             [(0, y1, 0), (wx, y1, 0), (wx, wy, 0), (0, wy, 0)],
+             [(0, y0, 0), (x0, y0, 0), (x0, y1, 0), (0, y1, 0)],
+             [(x1, y0, 0), (wx, y0, 0), (wx, y1, 0), (x1, y1, 0)]]
+    _quad_mesh(stage, f"{root}/walls", walls, white, inward_to=centre)
+    r = -REVEAL
+    opening = ((x0 + x1) / 2, (y0 + y1) / 2, r / 2)
+    reveal = [[(x0, y0, r), (x1, y0, r), (x1, y0, 0), (x0, y0, 0)],
+              [(x0, y1, r), (x1, y1, r), (x1, y1, 0), (x0, y1, 0)],
+              [(x0, y0, r), (x0, y1, r), (x0, y1, 0), (x0, y0, 0)],
+              [(x1, y0, r), (x1, y1, r), (x1, y1, 0), (x1, y0, 0)]]
+    _quad_mesh(stage, f"{root}/reveal", reveal, white, inward_to=opening)
+    xm, ym, b = (x0 + x1) / 2, (y0 + y1) / 2, 0.03
+    _oriented_box(stage, f"{root}/mullion_vertical", (xm - b, y0, -0.12), (xm + b, y1, -0.06), frame_m)
+    _oriented_box(stage, f"{root}/mullion_horizontal", (x0, ym - b, -0.12), (x1, ym + b, -0.06), frame_m)
+    # A table: a 5 cm top on four legs (standing on the floor: no bottom faces).
+    tx0, tx1, tz0, tz1, top, leg = 1.3, 2.5, 1.4, 2.2, 0.75, 0.05
+    _oriented_box(stage, f"{root}/table_top", (tx0, top - 0.05, tz0), (tx1, top, tz1), white)
+    for i, (lx, lz) in enumerate(((tx0, tz0), (tx1 - leg, tz0), (tx0, tz1 - leg), (tx1 - leg, tz1 - leg))):
+        _oriented_box(stage, f"{root}/table_leg{i}", (lx, 0.0, lz), (lx + leg, top - 0.05, lz + leg), white,
+                      drop_bottom=True)
+    dome = UsdLux.DomeLight.Define(stage, f"{root}/sky")
+    if texture:
+        dome.CreateTextureFileAttr(Sdf.AssetPath(texture))
+        dome.CreateTextureFormatAttr("latlong")
+        dome.CreateIntensityAttr(1.0)
+    else:
+        dome.CreateIntensityAttr(1.0)
+        dome.CreateColorAttr(Gf.Vec3f(0.9, 0.95, 1.0))
+    # From the back wall toward the window.
+    _camera(stage, f"{root}/camera", 14.0, (25.0, 18.0), (0.05, 100.0), (2.0, 1.6, 2.9), "AddRotateXOp", -10.0)
+    stage.GetRootLayer().Save()
+
+
+def window_room_sky(path: Path) -> None:
+    from texvis_bake.bench.sky import sky_map
+    from texvis_bake.io.images import write_exr
+
+    exr = path.with_suffix(".exr")
+    write_exr(exr, sky_map(SUN_TO), overwrite=True)
+    window_room(path, texture=f"./{exr.name}")
+
+
 if __name__ == "__main__":
     for fn, name in ((cornell, "cornell_box.usda"), (empty_box, "empty_box.usda"),
-                     (occluder_floor, "occluder_floor.usda"), (office, "office.usda")):
+                     (occluder_floor, "occluder_floor.usda"), (office, "office.usda"),
+                     (window_room, "window_room.usda"), (window_room_sky, "window_room_sky.usda")):
         out = HERE / name
         if out.exists():
             out.unlink()

@@ -115,8 +115,10 @@ def write_usd(path: Path, *, nan: bool = False, dome: bool = False) -> Path:
     sun.CreateAngleAttr(1.0)
     sun.CreateIntensityAttr(1000.0)
     sun.CreateNormalizeAttr(True)
-    if dome:
-        UsdLux.DomeLight.Define(stage, "/World/dome")
+    if dome:      # a layout the reader does not take (mirrored ball)
+        d = UsdLux.DomeLight.Define(stage, "/World/dome")
+        d.CreateTextureFileAttr(Sdf.AssetPath("./probe.exr"))
+        d.CreateTextureFormatAttr("mirroredBall")
     stage.GetRootLayer().Save()
     return path
 

@@ -101,7 +101,8 @@ CASES = {
                         "size must be positive", "/bulb"),
     "unsupported prim": (_usda(LIGHT % "" + 'def BasisCurves "hair"\n{\n    int[] curveVertexCounts = [2]\n'
                                '    point3f[] points = [(0, 0, 0), (0, 1, 0)]\n}\n'), "not supported", "/hair"),
-    "unsupported light": (_usda('def DomeLight "sky"\n{\n}\n'), "DomeLight", "/sky"),
+    "unsupported light": (_usda('def DomeLight "sky"\n{\n    asset inputs:texture:file = @sky.exr@\n'
+                                '    token inputs:texture:format = "mirroredBall"\n}\n'), "mirroredBall", "/sky"),
     "empty scene": (lambda d: _write(d / "scene.usda", '#usda 1.0\ndef Xform "world"\n{\n}\n'), "no geometry", None),
     "no lights": (_usda(""), "no light", None),
     "absurd coordinates": (lambda d: _write(d / "scene.usda", (FLOOR % "0, 3, 2, 1").replace("(1, 0, 1)", "(1e20, 0, 1)")

@@ -53,7 +53,7 @@ def test_usd(tmp_path):
     assert d.half_angle_rad[0] == pytest.approx(math.radians(0.5))
 
 
-def test_usd_refuses_dome_light_unless_told(tmp_path):
+def test_usd_refuses_a_mirrored_ball_dome_light_unless_told(tmp_path):
     path = write_usd(tmp_path / "dome.usda", dome=True)
     with pytest.raises(ReadError, match=r"/World/dome"):
         read_scene(path)

@@ -241,3 +241,42 @@ def test_a_black_reference_is_an_error(tmp_path, samples_dir, monkeypatch):
         compare(samples_dir / "occluder_floor.usda", baked, tmp_path / "mts", size=(32, 32), spp=4, block=4)
     fig = compare_images(np.zeros((8, 8, 3)), np.zeros((8, 8, 3)), 4)
     assert fig["lit_blocks"] == 0 and fig["mean_relative_error"] is None
+
+
+def test_constant_dome_light(tmp_path):
+    from pxr import Gf, UsdLux
+
+    def add(stage):
+        dome = UsdLux.DomeLight.Define(stage, "/World/sky")
+        dome.CreateIntensityAttr(0.5)
+        dome.CreateColorAttr(Gf.Vec3f(1.0, 1.0, 1.0))
+
+    e = _floor_irradiance(_stage(tmp_path / "s.usda", add))
+    assert e == pytest.approx(math.pi * 0.5, rel=0.02)
+
+
+def test_textured_dome_light_is_oriented_as_the_solver_reads_it(tmp_path):
+    """A map bright toward its own +Z, the dome turned 60 degrees about X: Mitsuba's envmap and
+    the scene's sky (texel quadrature) give the floor the same irradiance."""
+    from pxr import Gf, Sdf, UsdGeom, UsdLux
+
+    from texvis_bake.io import read_scene
+    from texvis_bake.io.images import write_exr
+    from texvis_bake.scene import latlong_directions
+
+    d = latlong_directions(64, 128)
+    rad = np.where((d[..., 2] > 0.5)[..., None], 2.0, 0.2) * np.ones(3)
+    write_exr(tmp_path / "sky.exr", rad)
+
+    def add(stage):
+        dome = UsdLux.DomeLight.Define(stage, "/World/sky")
+        dome.CreateTextureFileAttr(Sdf.AssetPath("./sky.exr"))
+        dome.CreateTextureFormatAttr("latlong")
+        UsdGeom.XformCommonAPI(dome).SetRotate(Gf.Vec3f(-60, 0, 0))
+
+    path = _stage(tmp_path / "s.usda", add)
+    sky = read_scene(path).skies[0]
+    up = sky.directions_world()[..., 1]
+    expect = float(((sky.radiance_w_m2_sr[..., 1]) * sky.texel_solid_angles() * np.maximum(up, 0)).sum())
+    assert expect > 1.5 * math.pi * 0.2 * 1.2        # the bright cap is turned toward the floor
+    assert _floor_irradiance(path, spp=512) == pytest.approx(expect, rel=0.03)

@@ -100,3 +100,50 @@ def test_the_packaged_occluder_scene_is_the_occluder_sample(samples_dir):
         np.testing.assert_array_equal(getattr(made, name), getattr(read, name), err_msg=name)
     np.testing.assert_allclose(made.material_reflectance, read.material_reflectance, atol=1e-6)
     np.testing.assert_allclose(made.material_exitance, read.material_exitance, rtol=1e-9)
+
+
+def test_progress_estimates_the_time_left_from_the_stage_rate():
+    """A stage that reports fractions gets a bar and the time left from its rate so far; a new
+    stage (``force``) or a falling fraction starts the estimate again."""
+    import io
+
+    from texvis_bake.progress import Progress
+
+    now = [0.0]
+    out = io.StringIO()
+    p = Progress(style="plain", stream=out, heartbeat_s=0.0, clock=lambda: now[0])
+    p.update("tracing", force=True)
+    p.update("tracing", fraction=0.0)
+    now[0] = 10.0
+    p.update("tracing", fraction=0.25)          # 25 % in 10 s: 30 s left
+    now[0] = 20.0
+    p.update("tracing", fraction=0.5)           # 50 % in 20 s: 20 s left
+    now[0] = 21.0
+    p.update("bounces", fraction=0.1)           # fraction fell: a new stage, no estimate yet
+    now[0] = 23.0
+    p.update("writing", force=True)
+    lines = out.getvalue().splitlines()
+    assert lines[2].endswith("[#####---------------]  25 %, ~30s left"), lines[2]
+    assert lines[3].endswith(" 50 %, ~20s left"), lines[3]
+    assert "left" not in lines[4] and lines[4].endswith(" 10 %")
+    assert lines[5].endswith("writing")
+    assert p.remaining_s(0.5, 30.0) is None      # after ``force`` the stage's rate is unknown
+
+
+def test_terminal_progress_shows_bars_for_the_tracing_and_gather_stages(samples_dir, tmp_path):
+    """On a terminal (the line style) the ray-tracing and final-gather stages show how far they
+    are: the bake's progress stream carries their bars up to 100 %."""
+    import io
+
+    from texvis_bake.config import BakeJob, SolverConfig
+    from texvis_bake.pipeline import run_bake
+    from texvis_bake.progress import Progress
+
+    out = io.StringIO()
+    run_bake(BakeJob(scene=str(samples_dir / "occluder_floor.usda"), output=str(tmp_path / "o.usdc"),
+                     solver=SolverConfig(quality="draft")), Progress(style="line", stream=out, interval_s=0.0))
+    shown = out.getvalue().split("\r\x1b[K")
+    for stage in ("indirect light: tracing", "final gather"):
+        bars = [s for s in shown if stage in s and "%" in s]
+        assert bars, (stage, shown[-5:])
+        assert "] 100 %" in bars[-1], (stage, bars[-3:])

@@ -130,6 +130,10 @@ class SolverConfig:
         None, "", "With indirect = 'rays': rays per leaf element (rounded up to a square). "
         "Default: about 4.2 million x f in all, between 64 f (at least 16) and 1024 per leaf.",
         minimum=1, maximum=65536)
+    sky_sources: int = param(
+        0, "", "Distant sources each DomeLight is split into (cones over the sphere of "
+        "directions, prepare.sky). 0: automatic, about 64 sqrt(f), finer where the map varies, "
+        "and a sun in the map as its own small source.", minimum=0, maximum=4096)
     max_bounces: int = param(
         64, "", "With indirect = 'rays': most bounces after the first reflection (the reference "
         "path tracers' depth), reached only where light is trapped (reflectance 1).", minimum=1)

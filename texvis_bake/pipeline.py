@@ -88,7 +88,8 @@ def run_bake(job: BakeJob, progress: Progress | None = None, scene=None) -> Bake
     prepared = None
     written: list[Path] = []
     try:
-        prepared = prepare(scene, threads=job.solver.threads)
+        prepared = prepare(scene, threads=job.solver.threads, sky_quality_factor=quality_factor(job.solver.quality),
+                           sky_count=job.solver.sky_sources)
         times["prepare"] = time.perf_counter() - t
         t = time.perf_counter()
         budget.check("preparing the hierarchy", 0, prepared.hierarchy.nodes.n)
@@ -212,7 +213,9 @@ def bake_lightmap_files(opts: LightmapOptions, threads: int, solution, path: Pat
     gather = None
     if opts.final_gather:
         gather = prepare_gather(solution, gather_rays(quality_factor(quality), opts.gather_rays), seed=seed)
-    lm = bake_lightmap(solution, atlas, mask, gather=gather)
+    size = f"{atlas.width}x{atlas.height}"
+    lm = bake_lightmap(solution, atlas, mask, gather=gather, progress=lambda f: progress.update(
+        f"lightmap texels: final gather, {size} atlas", fraction=f))
     times["texels"] = time.perf_counter() - t
     if budget is not None:
         budget.check("evaluating the lightmap texels")

@@ -2,8 +2,8 @@
 
 Diffuse path tracing on the same Embree scene and the same Scene arrays the solver reads, with
 next-event estimation on emitting triangles (chosen half by power, half by power over squared
-distance among the nearest, see ``_pick_emitters``) and on directional lights, cosine-weighted
-continuation and Russian roulette. Seeded: the same call gives
+distance among the nearest, see ``_pick_emitters``), on directional lights and on the skies'
+true maps (:mod:`texvis_bake.sky_sampling`), cosine-weighted continuation and Russian roulette. Seeded: the same call gives
 the same numbers.
 
 For a point x on a Lambertian surface, B(x) = M(x) + rho(x) H(x) with H the irradiance;
@@ -20,6 +20,8 @@ import numpy as np
 
 from .prepare.raytrace import RayScene
 from .scene import Scene
+from .sky_sampling import SkySampler, sky_irradiance
+from .sky_sampling import tangent_frames as _frame
 
 
 @dataclass
@@ -29,13 +31,6 @@ class ReferenceResult:
     radiosity: np.ndarray
     stderr: np.ndarray
     samples: int
-
-
-def _frame(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    a = np.where(np.abs(n[:, :1]) < 0.9, np.array([[1.0, 0, 0]]), np.array([[0, 1.0, 0]]))
-    t1 = np.cross(n, a)
-    t1 /= np.linalg.norm(t1, axis=1, keepdims=True)
-    return t1, np.cross(n, t1)
 
 
 class ReferenceEstimator:
@@ -62,6 +57,7 @@ class ReferenceEstimator:
         self.emit_area_floor = self.tri_area[self.emitters] if len(p) else np.zeros(0)
         self._emit_tree = None
         self.dirl = scene.directional
+        self.skies = [SkySampler(s) for s in scene.skies]
 
     def point_on_triangles(self, tri: np.ndarray, bary: np.ndarray) -> np.ndarray:
         return np.einsum("ij,ijk->ik", bary, self.tri_v[tri])
@@ -158,6 +154,8 @@ class ReferenceEstimator:
                 else:
                     scale = 1.0
                 h[okk] += self.dirl.irradiance_w_m2[li][None, :] * (cos_x[okk] * scale)[:, None]
+        if self.skies:
+            h += sky_irradiance(self.skies, self.rays, x, n, rng)
         return h
 
     def direct_radiosity(self, tri: np.ndarray, bary: np.ndarray, samples: int = 1024,

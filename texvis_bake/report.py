@@ -77,12 +77,31 @@ def build_report(*, job, scene, prepared, solution, times: dict, output: str) ->
             "receiver_balance": solution.stats.receiver_balance,
         },
         "effects": _effects(solution),
+        "sky": _sky(scene, prepared),
         "memory": {"peak_rss_mib": peak_memory_mb(),
                    "node_table_mib": prepared.hierarchy.nodes.nbytes() / 2 ** 20,
                    "links_mib": solution.links.nbytes() / 2 ** 20,
                    "bytes_per_link": solution.links.nbytes() / max(len(solution.links), 1)},
         "notes": scene.notes,
     })
+
+
+def _sky(scene, prepared) -> dict:
+    """The skies (DomeLights) as the distant sources the solver linked to."""
+    sky = prepared.sky
+    if not scene.skies:
+        return {"skies": 0, "why_not": "the scene has no DomeLight"}
+    # Power of a cone: its radiance L = E_perp / (pi sin^2 a) times its solid angle.
+    lum = sky.irradiance_w_m2 @ np.array([0.2126, 0.7152, 0.0722])
+    power = lum / np.maximum(np.pi * np.sin(sky.half_angle_rad) ** 2, 1e-300) * sky.solid_angle_sr
+    suns = sky.is_sun
+    share = float(power[suns].sum() / power.sum()) if power.sum() > 0 else 0.0
+    return {"skies": len(scene.skies), "sources": len(sky), "suns": int(suns.sum()),
+            "solid_angle_sr": {"sources_total": float(sky.solid_angle_sr.sum()),
+                               "suns": float(sky.solid_angle_sr[suns].sum())},
+            "power_share_of_suns": share,
+            "per_sky": sky.stats,
+            "portals": "none: every source is linked to the whole scene (UsdLux.PortalLight is not read)"}
 
 
 def _effects(solution) -> dict:

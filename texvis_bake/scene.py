@@ -48,6 +48,55 @@ class DirectionalLights:
 
 
 @dataclass
+class Sky:
+    """Light from a very distant environment (UsdLux DomeLight).
+
+    ``radiance_w_m2_sr`` (h,w,3) float32: a lat-long map of the radiance arriving from each
+    direction (row 0 the +Y pole of the sky frame, column 0 longitude +pi, as OpenEXR
+    specifies lat-long maps); a constant sky is a 1 x 1 map. ``world_from_sky`` (3,3)
+    float64: rotates sky-frame directions into the scene's (the file's) axes.
+    ``texture``: the map's file, or None for a constant colour.
+    """
+
+    name: str
+    radiance_w_m2_sr: np.ndarray
+    world_from_sky: np.ndarray
+    texture: str | None = None
+
+    def directions_world(self) -> np.ndarray:
+        """(h,w,3) unit vectors toward the sky at each map texel's centre (world axes)."""
+        return latlong_directions(*self.radiance_w_m2_sr.shape[:2]) @ self.world_from_sky.T
+
+    def texel_solid_angles(self) -> np.ndarray:
+        """(h,w) sr: solid angle of each map texel (they sum to 4 pi)."""
+        h, w = self.radiance_w_m2_sr.shape[:2]
+        edges = np.cos(np.linspace(0.0, np.pi, h + 1))
+        return np.repeat(((edges[:-1] - edges[1:]) * 2 * np.pi / w)[:, None], w, axis=1)
+
+    def radiance_toward(self, directions: np.ndarray) -> np.ndarray:
+        """(k,3) radiance arriving from world ``directions`` (k,3) (unit vectors toward the sky;
+        nearest map texel)."""
+        h, w = self.radiance_w_m2_sr.shape[:2]
+        local = np.asarray(directions, dtype=np.float64) @ self.world_from_sky   # inverse rotation
+        lat = np.arcsin(np.clip(local[:, 1], -1.0, 1.0))
+        lon = np.arctan2(local[:, 0], local[:, 2])
+        row = np.clip(((np.pi / 2 - lat) / np.pi * h).astype(np.int64), 0, h - 1)
+        col = np.clip(((np.pi - lon) / (2 * np.pi) * w).astype(np.int64), 0, w - 1)
+        return self.radiance_w_m2_sr[row, col].astype(np.float64)
+
+
+def latlong_directions(h: int, w: int) -> np.ndarray:
+    """(h,w,3) unit vectors at the texel centres of an h x w lat-long map in its own frame:
+    latitude +pi/2 (+Y) at the top row, longitude +pi at the left column, longitude 0 toward +Z
+    and pi/2 toward +X (the OpenEXR convention UsdLux and Mitsuba's ``envmap`` share)."""
+    lat = np.pi / 2 - np.pi * (np.arange(h) + 0.5) / h
+    lon = np.pi - 2 * np.pi * (np.arange(w) + 0.5) / w
+    cl = np.cos(lat)[:, None]
+    return np.stack([cl * np.sin(lon)[None, :], np.repeat(np.sin(lat)[:, None], w, axis=1),
+                     cl * np.cos(lon)[None, :]], axis=-1)
+
+
+@dataclass
 class Camera:
     """A perspective camera from the file.
 
@@ -120,6 +169,7 @@ class Scene:
     corner_uv0: np.ndarray | None = None
     corner_uv1: np.ndarray | None = None
     cameras: list = field(default_factory=list)
+    skies: list = field(default_factory=list)
 
     def __post_init__(self):
         m = len(self.material_names)
@@ -162,7 +212,8 @@ class Scene:
 
     def has_light(self) -> bool:
         emitting = np.any(self.material_exitance[self.tri_material] > 0) if self.n_triangles else False
-        return bool(emitting or (len(self.directional) and np.any(self.directional.irradiance_w_m2 > 0)))
+        return bool(emitting or (len(self.directional) and np.any(self.directional.irradiance_w_m2 > 0))
+                    or any(np.any(s.radiance_w_m2_sr > 0) for s in self.skies))
 
 
 def _coincident_duplicates(v: np.ndarray, keep: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -206,6 +257,7 @@ class SceneBuilder:
         self._uv1: list[np.ndarray | None] = []
         self.cameras: list[Camera] = []
         self.directional = DirectionalLights()
+        self.skies: list[Sky] = []
         self.notes: list[str] = []
         self.up_axis = "Y"
         self.meters_per_unit = 1.0
@@ -303,6 +355,21 @@ class SceneBuilder:
         dl.irradiance_w_m2 = np.vstack([dl.irradiance_w_m2, e])
         dl.half_angle_rad = np.append(dl.half_angle_rad, float(half_angle_rad))
 
+    def add_sky(self, name: str, radiance_w_m2_sr: np.ndarray, world_from_sky: np.ndarray,
+                texture: str | None = None) -> None:
+        """A distant environment (see :class:`Sky`); validated here."""
+        rad = np.asarray(radiance_w_m2_sr, dtype=np.float32)
+        if rad.ndim != 3 or rad.shape[2] != 3 or rad.shape[0] < 1 or rad.shape[1] < 1:
+            raise ReadError(self.source, f"sky map must be (h,w,3), got {rad.shape}", name)
+        if not np.all(np.isfinite(rad)) or np.any(rad < 0):
+            raise ReadError(self.source, "sky radiance must be finite and non-negative"
+                            + (f" (texture {texture})" if texture else ""), name)
+        rot = np.asarray(world_from_sky, dtype=np.float64).reshape(3, 3)
+        u, _, vt = np.linalg.svd(rot)
+        if not np.all(np.isfinite(rot)):
+            raise ReadError(self.source, "sky has a non-finite transform", name)
+        self.skies.append(Sky(name, rad, u @ vt, texture))      # the rotation part only
+
     def build(self, coincident: str = "merge") -> Scene:
         """The validated scene; ``coincident`` ("merge" or "keep"): see ``LoadOptions``."""
         cat = lambda parts, shape, dtype: (np.concatenate(parts).astype(dtype, copy=False)  # noqa: E731
@@ -360,7 +427,7 @@ class SceneBuilder:
             meters_per_unit=self.meters_per_unit, notes=list(self.notes), removed_zero_area=removed,
             material_albedo_texture=list(self._albedo_texture),
             material_albedo_factor=np.asarray(self._albedo_factor).reshape(-1, 3),
-            corner_uv0=uv0, corner_uv1=uv1, cameras=list(self.cameras))
+            corner_uv0=uv0, corner_uv1=uv1, cameras=list(self.cameras), skies=list(self.skies))
 
     def _corner_uvs(self, parts: list) -> np.ndarray | None:
         """(t,3,2) of all meshes (NaN for meshes without), or None when no mesh has any."""

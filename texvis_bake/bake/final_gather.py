@@ -38,6 +38,7 @@ from numba import njit, prange
 from ..prepare.hierarchy import CLUSTER
 from ..prepare.raytrace import tangent_frame
 from ..solve.formfactor import point_polygon_buf
+from ..solve.kernels import cone_cosine
 from ..solve.links import VIS_DEFERRED, VIS_FULL, VIS_PARTIAL
 
 # A cluster emitter with more emitting patches than this keeps the solver's smooth value.
@@ -201,7 +202,7 @@ def _polygon(r, full, i, y, n, buf, pverts, pnv, pnormal, pcentre, pexit, h_out,
 
 @njit(cache=True)
 def _walk(i, x, nrm, leaf, parent, loff, lemit, lvis, elem_row, patch_row, whole, slot, poff, plist,
-          conv, pverts, pnv, pnormal, pcentre, pexit, ddir, dirr, h_out, g0, g_w, g_ref):
+          conv, pverts, pnv, pnormal, pcentre, pexit, ddir, dirr, dhalf, h_out, g0, g_w, g_ref):
     """The links of point ``i``'s leaf and its ancestors. The links to parts of one emitting
     patch partition it (one link covers each pair of points), so their exact form factors sum to
     the patch's: such parts are merged into one polygon per patch (visible for certain only when
@@ -223,7 +224,7 @@ def _walk(i, x, nrm, leaf, parent, loff, lemit, lvis, elem_row, patch_row, whole
             full = lvis[li] == 2
             if e < 0:
                 d = -e - 1
-                c = -(n[0] * ddir[d, 0] + n[1] * ddir[d, 1] + n[2] * ddir[d, 2])
+                c = cone_cosine(-(n[0] * ddir[d, 0] + n[1] * ddir[d, 1] + n[2] * ddir[d, 2]), dhalf[d])
                 if c <= 0.0:
                     continue
                 if full:
@@ -289,13 +290,13 @@ def _bound(leaf, parent, loff, lemit, elem_row, slot, poff):
 
 @njit(cache=True, parallel=True)
 def _walk_points(x, nrm, leaf, parent, loff, lemit, lvis, elem_row, patch_row, whole, slot, poff, plist,
-                 conv, pverts, pnv, pnormal, pcentre, pexit, ddir, dirr, gstart, h_out, groups, g_w, g_ref):
+                 conv, pverts, pnv, pnormal, pcentre, pexit, ddir, dirr, dhalf, gstart, h_out, groups, g_w, g_ref):
     """_walk for every point: its groups from row ``gstart[i]`` (room for :func:`_bound` of
     them), their number into ``groups``, the proven-visible light added to ``h_out``."""
     for i in prange(x.shape[0]):
         groups[i] = _walk(i, x, nrm, leaf, parent, loff, lemit, lvis, elem_row, patch_row, whole, slot, poff,
-                          plist, conv, pverts, pnv, pnormal, pcentre, pexit, ddir, dirr, h_out, gstart[i], g_w,
-                          g_ref)
+                          plist, conv, pverts, pnv, pnormal, pcentre, pexit, ddir, dirr, dhalf, h_out, gstart[i],
+                          g_w, g_ref)
 
 
 def _point_groups(x, nrm, leaf, tables, h_out):
@@ -348,7 +349,10 @@ def _rays(x, nrm, g_point, g_local, g_ref, g_m, r0, pverts, pnv, pnormal, ddir, 
                 targets[r, 0] = o0 + (wx * ct + (ux * cp + vx * sp) * st) * far
                 targets[r, 1] = o1 + (wy * ct + (uy * cp + vy * sp) * st) * far
                 targets[r, 2] = o2 + (wz * ct + (uz * cp + vz * sp) * st) * far
-                kern[r] = 1.0
+                # Cosine-weighted: rays under the horizon carry nothing (the group's unoccluded
+                # irradiance is the cone's clipped integral, cone_cosine).
+                kern[r] = max(0.0, (wx * ct + (ux * cp + vx * sp) * st) * n[0] + (wy * ct + (uy * cp + vy * sp) * st) * n[1]
+                              + (wz * ct + (uz * cp + vz * sp) * st) * n[2])
                 continue
             v = pverts[ref]
             ne = pnormal[ref]
@@ -416,12 +420,18 @@ def _visible_sums(g_m, r0, blocked, kern):
     return out
 
 
-def _visible_share(sums: np.ndarray, g_m: np.ndarray) -> np.ndarray:
-    """(G,) the kernel-weighted share of a group's rays that reach the emitter (unweighted
-    where the kernel vanished; 0 without rays)."""
+def _visible_share(sums: np.ndarray, g_m: np.ndarray, fallback: np.ndarray) -> np.ndarray:
+    """(G,) the kernel-weighted share of a group's rays that reach the emitter; ``fallback`` (G,)
+    where none of its rays carried light (all fell under the receiver's horizon: they say
+    nothing about its occluders) or it has none."""
     with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(sums[:, 1] > 0, sums[:, 0] / np.where(sums[:, 1] > 0, sums[:, 1], 1.0),
-                        np.where(g_m > 0, sums[:, 2] / np.maximum(g_m, 1), 0.0))
+        return np.where(sums[:, 1] > 0, sums[:, 0] / np.where(sums[:, 1] > 0, sums[:, 1], 1.0), fallback)
+
+
+def _point_share(n_blocked: np.ndarray, n_cast: np.ndarray) -> np.ndarray:
+    """(k,) the share of each point's light-carrying rays that reach their emitters (1 without
+    any): what a group of the point whose own rays carried nothing is taken to see."""
+    return np.where(n_cast > 0, 1.0 - n_blocked / np.maximum(n_cast, 1), 1.0)
 
 
 # ---------------------------------------------------------------------------- driver
@@ -491,7 +501,7 @@ def prepare_gather(sol, rays_per_point: int, seed: int = 1) -> FinalGather | Non
     dhalf = np.ascontiguousarray(np.asarray(dl.half_angle, dtype=np.float64).reshape(-1)) if nd_dir else np.zeros(1)
     tables = (np.ascontiguousarray(nd.parent[:n], dtype=np.int64), loff, lemit, lvis, et.elem_row, et.patch_row,
               et.whole, et.slot, et.poff, et.plist, et.conv_source, et.verts, et.nverts, et.normal, et.centre,
-              et.exitance, ddir, dirr)
+              et.exitance, ddir, dirr, dhalf)
     # The gathered links' smooth field, shaded with the solution's own corner sharing (so that
     # subtracting it removes exactly their share of the solution's field).
     sol.corner_index()
@@ -509,7 +519,8 @@ COARSE_RAYS_MIN = 8
 def _cast(fg: FinalGather, rays, x, nn, g_point, g_ref, gstart, wl, k, pid, far, eps, stage):
     """``k`` shadow rays per point over its groups: (visible sums per group (G,3) as
     _visible_sums gives them, rays per group (G,), rays blocked per point, rays cast per
-    point)."""
+    point); the per-point counts are of the rays that carry light (kernel > 0: a ray under the
+    receiver's horizon meets the receiver itself and tells nothing)."""
     seed = fg.seed + 0x9E37 * stage
     g_m = _allocate(gstart, wl, k, seed, pid)
     r0 = np.concatenate([[0], np.cumsum(g_m)])
@@ -526,9 +537,10 @@ def _cast(fg: FinalGather, rays, x, nn, g_point, g_ref, gstart, wl, k, pid, far,
     sums = _visible_sums(g_m, r0[:-1], blocked, kern)
     n_pts = len(gstart) - 1
     ray_point = np.repeat(g_point, g_m)
-    n_blocked = np.bincount(ray_point, weights=blocked, minlength=n_pts)
-    n_cast = np.bincount(ray_point, minlength=n_pts)
-    return sums, g_m, n_blocked, n_cast
+    carries = kern > 0
+    n_blocked = np.bincount(ray_point, weights=blocked & carries, minlength=n_pts)
+    n_cast = np.bincount(ray_point, weights=carries, minlength=n_pts)
+    return sums, g_m, n_blocked, n_cast, nr
 
 
 def _factor(total_g: np.ndarray, m: np.ndarray, vis: np.ndarray, wl: np.ndarray, k: int) -> np.ndarray:
@@ -548,10 +560,11 @@ def _shadow_rays(fg: FinalGather, rays, x, nn, leaf, g_point, g_ref, gstart, wl,
     n_pts = len(gstart) - 1
     total = np.bincount(g_point, weights=wl, minlength=n_pts)
     k1 = min(k, max(COARSE_RAYS_MIN, k // 4))
-    sums, g_m, n_blocked, n_cast = _cast(fg, rays, x, nn, g_point, g_ref, gstart, wl, k1, pid, far, eps, 0)
-    rays_cast = int(n_cast.sum())
+    sums, g_m, n_blocked, n_cast, rays_cast = _cast(fg, rays, x, nn, g_point, g_ref, gstart, wl, k1, pid, far,
+                                                    eps, 0)
     if k1 >= k:
-        return _factor(total[g_point], g_m, _visible_share(sums, g_m), wl, k), rays_cast, n_pts
+        share = _visible_share(sums, g_m, _point_share(n_blocked, n_cast)[g_point])
+        return _factor(total[g_point], g_m, share, wl, k), rays_cast, n_pts
     # All first rays reached their emitters: the point sees all of them (factor 1); all
     # blocked: none (factor 0).
     factor = np.where((n_blocked == 0)[g_point] & (wl > 0), 1.0, 0.0)
@@ -570,22 +583,23 @@ def _shadow_rays(fg: FinalGather, rays, x, nn, leaf, g_point, g_ref, gstart, wl,
         sub_start = np.concatenate([[0], np.cumsum(np.diff(gstart)[pts])])
         sub_point = renumber[g_point[gsel]]
         sub_wl = wl[gsel]
-        sums2, g_m2, _, n_cast2 = _cast(fg, rays, np.ascontiguousarray(x[pts]), np.ascontiguousarray(nn[pts]),
-                                        sub_point, np.ascontiguousarray(g_ref[gsel]), sub_start, sub_wl, k - k1,
-                                        np.ascontiguousarray(pid[pts]), far, eps, 1)
+        sums2, g_m2, n_blocked2, n_cast2, nr2 = _cast(
+            fg, rays, np.ascontiguousarray(x[pts]), np.ascontiguousarray(nn[pts]), sub_point,
+            np.ascontiguousarray(g_ref[gsel]), sub_start, sub_wl, k - k1, np.ascontiguousarray(pid[pts]), far, eps, 1)
         m = g_m[gsel] + g_m2
-        factor[gsel] = _factor(total[pts][sub_point], m, _visible_share(sums[gsel] + sums2, m), sub_wl, k)
-        rays_cast += int(n_cast2.sum())
+        fallback = _point_share(n_blocked[pts] + n_blocked2, n_cast[pts] + n_cast2)[sub_point]
+        factor[gsel] = _factor(total[pts][sub_point], m, _visible_share(sums[gsel] + sums2, m, fallback), sub_wl, k)
+        rays_cast += nr2
     return factor, rays_cast, int(fine.sum())
 
 
 def gather_correction(fg: FinalGather, face_ids: np.ndarray, barycentrics: np.ndarray,
-                      back: np.ndarray, rays, textures_in_solution: bool = True) -> np.ndarray:
+                      back: np.ndarray, rays, textures_in_solution: bool = True, progress=None) -> np.ndarray:
     """(k,3) W/m^2 to add to the solution's irradiance at the points: the gathered direct
     irradiance of the links minus their smooth field (and minus the gathered convolution links'
     texture light, unless ``textures_in_solution`` is False: the caller read the solution
     without them, ``Solution.evaluate(texture_links=~fg.conv_gathered)``). ``rays``: a RayScene
-    of the scene."""
+    of the scene. ``progress(fraction)``, if given, is called after each chunk of points."""
     t0 = time.perf_counter()
     sol = fg.sol
     h = sol.hierarchy
@@ -610,6 +624,8 @@ def gather_correction(fg: FinalGather, face_ids: np.ndarray, barycentrics: np.nd
     diag = h.diagonal_m or 1.0
     eps, far = 2e-5 * diag, 4.0 * diag
     lum = np.array([0.2126, 0.7152, 0.0722])
+    if progress is not None:
+        progress(0.0)
     for a in range(0, len(tri), CHUNK_POINTS):
         b = min(a + CHUNK_POINTS, len(tri))
         x = np.ascontiguousarray(world[a:b])
@@ -634,6 +650,8 @@ def gather_correction(fg: FinalGather, face_ids: np.ndarray, barycentrics: np.nd
         gathered[a:b] = h_out
         fg.stats.point_links += ng
         fg.stats.rays += nr
+        if progress is not None:
+            progress(b / len(tri))
     fg.stats.points += len(tri)
     fg.stats.seconds += time.perf_counter() - t0
     out = gathered - h_smooth

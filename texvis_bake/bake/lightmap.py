@@ -132,11 +132,12 @@ def dilate(image: np.ndarray, filled: np.ndarray, rings: int) -> tuple[np.ndarra
     return img, ok
 
 
-def bake_lightmap(solution, atlas: Atlas, tri_mask: np.ndarray | None = None, gather=None) -> Lightmap:
+def bake_lightmap(solution, atlas: Atlas, tri_mask: np.ndarray | None = None, gather=None,
+                  progress=None) -> Lightmap:
     """Evaluate the solution at every covered texel of ``atlas`` and fill the padding. With a
     two-sided layout (``atlas.sides``) the second charts show the back patches and the black
     chart's texels hold zero. ``gather`` (:class:`.final_gather.FinalGather`): each texel's
-    direct light is gathered at its own point."""
+    direct light is gathered at its own point; ``progress(fraction)`` follows the gather."""
     scene = solution.prepared.scene
     t = scene.n_triangles
     ids = np.arange(t) if tri_mask is None else np.nonzero(tri_mask)[0]
@@ -163,7 +164,8 @@ def bake_lightmap(solution, atlas: Atlas, tri_mask: np.ndarray | None = None, ga
     m = scene.tri_exitance()[fid]
     irr = np.where(rho > 0, (b - m) / np.where(rho > 0, rho, 1.0), 0.0)
     if gather is not None:
-        irr = irr + gather_correction(gather, fid, bc, back, solution.prepared.rays, textures_in_solution=not skip)
+        irr = irr + gather_correction(gather, fid, bc, back, solution.prepared.rays, textures_in_solution=not skip,
+                                      progress=progress)
     img = np.zeros((atlas.height, atlas.width, 3), dtype=np.float32)
     img[covered] = np.maximum(irr, 0.0)
     face[covered] = fid

@@ -3,11 +3,11 @@
 The input scene is converted for Mitsuba as the solver sees it — every material a ``diffuse`` BSDF
 of its mean reflectance (``twosided`` where the surface is double-sided), every emitting
 triangle an ``area`` emitter of radiance M / pi, directional lights as ``directional`` emitters
-of their irradiance — and rendered with the ``path`` integrator from the same camera as the
-preview. Mitsuba's radiance L is compared in display units, pi L / display white, with the
-preview's linear values (``albedo x lightmap + emission``); both images are averaged over
-``block`` x ``block`` pixels first so Mitsuba's sampling noise does not dominate. Written: the
-two images, their difference and the figures.
+of their irradiance, a DomeLight as a ``constant`` or ``envmap`` emitter — and rendered with
+the ``path`` integrator from the same camera as the preview. Mitsuba's radiance L is compared
+in display units, pi L / display white, with the preview's linear values (``albedo x lightmap +
+emission``); both images are averaged over ``block`` x ``block`` pixels first so Mitsuba's
+sampling noise does not dominate. Written: the two images, their difference and the figures.
 
 Both images obey one visibility rule: single-sided surfaces are culled from behind for the camera
 (a camera outside a room sees in through its walls, as in the preview); for light they stay
@@ -131,6 +131,11 @@ def mitsuba_scene(scene, view, size: tuple[int, int], spp: int, max_depth: int =
             pass       # Mitsuba's directional emitter is a parallel source; the angle is not modelled
         objs[f"sun{i}"] = {"type": "directional", "direction": [float(x) for x in rot @ dl.direction[i]],
                            "irradiance": {"type": "rgb", "value": [float(x) for x in dl.irradiance_w_m2[i]]}}
+    if len(scene.skies) > 1:
+        raise EvaluationError(f"Mitsuba takes one environment emitter; {scene.source} has "
+                              f"{len(scene.skies)} DomeLights")
+    for sky in scene.skies:
+        objs["sky"] = _environment(mi, sky, rot)
     m = view.world_from_camera
     eye, forward, up = m[:3, 3], -m[:3, 2], m[:3, 1]
     w, h = size
@@ -144,6 +149,18 @@ def mitsuba_scene(scene, view, size: tuple[int, int], spp: int, max_depth: int =
     path = {"type": "path", "max_depth": max_depth, "rr_depth": 8}
     integrator = _culling_integrator(mi, mi.load_dict(path)) if cull_backs else path
     return mi.load_dict({"type": "scene", "integrator": integrator, "sensor": sensor, **objs})
+
+
+def _environment(mi, sky, rot: np.ndarray) -> dict:
+    """A DomeLight as Mitsuba's ``constant`` emitter (a 1 x 1 map) or ``envmap`` (the map, whose
+    lat-long layout is Mitsuba's: the OpenEXR convention) turned by the dome's rotation."""
+    rad = sky.radiance_w_m2_sr
+    if rad.shape[:2] == (1, 1):
+        return {"type": "constant", "radiance": {"type": "rgb", "value": [float(x) for x in rad[0, 0]]}}
+    to_world = np.eye(4)
+    to_world[:3, :3] = rot @ sky.world_from_sky
+    return {"type": "envmap", "bitmap": mi.Bitmap(np.ascontiguousarray(rad, dtype=np.float32)),
+            "to_world": mi.ScalarTransform4f(to_world.tolist())}
 
 
 def _blocks(img: np.ndarray, b: int) -> np.ndarray:

@@ -45,12 +45,16 @@ class ReferenceSet:
 
 
 def scene_hash(scene) -> str:
-    """sha256 of everything that determines the light: geometry, sidedness, materials, lights."""
+    """sha256 of everything that determines the light: geometry, sidedness, materials, lights,
+    skies."""
     h = hashlib.sha256(f"ref-v{REFERENCE_VERSION}".encode())
     for a in (scene.positions, scene.triangles, scene.tri_material, scene.tri_double_sided,
               scene.material_reflectance, scene.material_exitance, scene.directional.direction,
               scene.directional.irradiance_w_m2, scene.directional.half_angle_rad):
         h.update(np.ascontiguousarray(a).tobytes())
+    for sky in scene.skies:        # (scenes without a sky keep their hash, and their cached sets)
+        h.update(np.ascontiguousarray(sky.radiance_w_m2_sr).tobytes())
+        h.update(np.ascontiguousarray(sky.world_from_sky).tobytes())
     return h.hexdigest()[:32]
 
 

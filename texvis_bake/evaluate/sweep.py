@@ -46,7 +46,7 @@ def _run(scene, quality: str, convolution: bool, ref, mask, threads: int, bands=
     cfg = SolverConfig(quality=quality, no_convolution=not convolution, threads=threads)
     # A fresh hierarchy per run: a solve subdivides it, and a second solve on the same one
     # would start from the first one's elements (a different, order-dependent result).
-    prepared = prepare(scene, threads=threads)
+    prepared = prepare(scene, threads=threads, sky_quality_factor=quality_factor(quality))
     try:
         t0 = time.perf_counter()
         sol = solve(prepared, cfg)

@@ -4,8 +4,9 @@ Read: UsdGeom.Mesh (and the implicit gprims Cube/Sphere/Cylinder/Cone/Capsule/Pl
 with world transforms, native instancing (instance proxies) and PointInstancers, GeomSubset
 material bindings, ``metersPerUnit`` and ``upAxis``; UsdPreviewSurface diffuseColor/emissiveColor
 (constant, or a UsdUVTexture whose mean is used), metallic; UsdLux Rect/Disk/Sphere/Cylinder/
-Distant lights and MeshLightAPI, with the radiometry of :mod:`texvis_bake.radiometry`. Lights the
-solver cannot honour (DomeLight, shaping cones, IES) are refused by prim path unless
+Distant lights, MeshLightAPI and DomeLight (constant or a lat-long texture: a
+:class:`~texvis_bake.scene.Sky`), with the radiometry of :mod:`texvis_bake.radiometry`. Lights the
+solver cannot honour (shaping cones, IES, dome maps not in lat-long) are refused by prim path unless
 ``LoadOptions.skip_unsupported_lights`` is set, in which case they are listed in the notes.
 """
 from __future__ import annotations
@@ -21,7 +22,8 @@ from ..errors import ReadError
 from ..scene import Scene, SceneBuilder
 from . import MALFORMED, describe_exception, light_shapes, register
 from .polygons import fan_triangulate
-from .textures import texture_mean_rgb
+from .images import read_image
+from .textures import srgb_to_linear, texture_mean_rgb
 
 PREVIEW_DIFFUSE_DEFAULT = (0.18, 0.18, 0.18)  # UsdPreviewSurface spec fallback
 
@@ -554,6 +556,13 @@ class _UsdReader:
         elif prim.IsA(UsdLux.DistantLight):
             self._distant(prim, name)
             return
+        elif prim.IsA(UsdLux.DomeLight) or prim.IsA(UsdLux.DomeLight_1):
+            self._dome(prim, name)
+            return
+        elif prim.IsA(UsdLux.PortalLight):
+            # A portal guides a renderer's sampling of the dome; it emits nothing itself.
+            self.builder.note(name, "PortalLight ignored: the sky's sources are linked to the whole scene")
+            return
         else:
             self._unsupported(prim, "this light type is not supported by the radiosity solver yet")
             return
@@ -595,6 +604,49 @@ class _UsdReader:
         world = self._world(prim)
         direction = -world[2, :3]  # emits along its local -Z
         self.builder.add_directional(name, direction, e_perp, math.radians(angle) / 2)
+
+    def _dome(self, prim, name: str) -> None:
+        """DomeLight / DomeLight_1: radiance = the light's radiance x its lat-long texture, in
+        the dome's frame (the prim's rotation; DomeLight_1's poleAxis "Z", or "scene" on a Z-up
+        stage, turns the map's +Y pole to +Z). ``normalize`` and ``guideRadius`` do not apply."""
+        UsdLux = self.UsdLux
+        t = self.time
+        v1 = prim.IsA(UsdLux.DomeLight_1)
+        dome = UsdLux.DomeLight_1(prim) if v1 else UsdLux.DomeLight(prim)
+        radiance, _ = self._light_radiance(prim, name)
+        fmt = str(_get(dome.GetTextureFormatAttr(), t, "automatic"))
+        tex = _get(dome.GetTextureFileAttr(), t, None)
+        texture = None
+        if tex is not None and tex.path and fmt not in ("latlong", "automatic"):
+            self._unsupported(prim, f"texture {tex.path} has format {fmt!r}: only lat-long maps are "
+                              "read; convert the map to lat-long")
+            return
+        if tex is not None and tex.path:
+            f = self._local_file(tex)
+            if not f.is_file():
+                raise ReadError(self.path, f"DomeLight texture not found: {tex.path}", name)
+            try:
+                px = read_image(f)
+            except ReadError:
+                raise ReadError(self.path, f"DomeLight texture {tex.path} cannot be read as an image", name) from None
+            h, w = px.shape[:2]
+            if w != 2 * h:
+                self._unsupported(prim, f"texture {tex.path} is {w}x{h}: a lat-long map is twice as wide "
+                                  "as high (other layouts are not read); convert the map to lat-long")
+                return
+            rgb = np.repeat(px[..., :1], 3, axis=2) if px.shape[2] < 3 else px[..., :3]
+            if Path(f).suffix.lower() not in (".exr", ".hdr", ".pfm", ".tif", ".tiff"):
+                rgb = srgb_to_linear(rgb)            # 8-bit maps are sRGB-encoded
+                self.builder.note(name, f"DomeLight texture {tex.path}: 8-bit, decoded from sRGB")
+            map_rgb = rgb.astype(np.float32) * radiance.astype(np.float32)[None, None, :]
+            texture = str(tex.path)
+        else:
+            map_rgb = radiance.astype(np.float32).reshape(1, 1, 3)
+        world = self._world(prim)[:3, :3].T                   # column vectors: world <- dome
+        pole = str(_get(dome.GetPoleAxisAttr(), t, "scene")) if v1 else "Y"
+        if pole == "Z" or (pole == "scene" and self.builder.up_axis == "Z"):
+            world = world @ np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]])   # map +Y -> +Z
+        self.builder.add_sky(name, map_rgb, world, texture)
 
     def _mesh_light_exitance(self, prim, name: str, points_m: np.ndarray, tris: np.ndarray):
         UsdLux = self.UsdLux

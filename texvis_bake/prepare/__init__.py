@@ -12,6 +12,7 @@ from .lights import Directional
 from .patches import build_patches
 from .raytrace import RayScene
 from .sides import drop_enclosed, probe_sides
+from .sky import SkySources, sky_sources
 
 
 @dataclass
@@ -22,20 +23,26 @@ class Prepared:
     directional: Directional
     seconds: float
     enclosed_patches_dropped: int = 0
+    sky: SkySources | None = None        # the skies' distant sources: the last rows of ``directional``
 
     def close(self) -> None:
         self.rays.close()
 
 
-def prepare(scene: Scene, threads: int = 0) -> Prepared:
+def prepare(scene: Scene, threads: int = 0, sky_quality_factor: float = 1.0, sky_count: int = 0) -> Prepared:
+    """``sky_quality_factor`` and ``sky_count``: how finely the scene's skies are split into
+    distant sources (:func:`.sky.sky_sources`; SolverConfig's quality factor and sky_sources)."""
     t0 = time.perf_counter()
+    sky = sky_sources(scene.skies, sky_quality_factor, sky_count)
+    dl = scene.directional
+    dirl = Directional(np.concatenate([np.asarray(dl.direction).reshape(-1, 3), sky.direction]),
+                       np.concatenate([np.asarray(dl.irradiance_w_m2).reshape(-1, 3), sky.irradiance_w_m2]),
+                       np.concatenate([np.asarray(dl.half_angle_rad).reshape(-1), sky.half_angle_rad]),
+                       np.concatenate([np.ones(len(dl), dtype=bool), sky.is_sun]))
     patches = build_patches(scene)
     rays = RayScene(scene.triangle_vertices(), threads=threads)
     patches.escape, patches.other = probe_sides(patches, rays)
     patches, enclosed = drop_enclosed(patches)
-    h = build_hierarchy(patches, np.asarray(scene.directional.direction, dtype=np.float64).reshape(-1, 3))
+    h = build_hierarchy(patches, dirl.direction)
     h.diagonal_m = scene.diagonal() or 1.0
-    dl = scene.directional
-    dirl = Directional(np.asarray(dl.direction).reshape(-1, 3), np.asarray(dl.irradiance_w_m2).reshape(-1, 3),
-                       np.asarray(dl.half_angle_rad).reshape(-1))
-    return Prepared(scene, h, rays, dirl, time.perf_counter() - t0, enclosed)
+    return Prepared(scene, h, rays, dirl, time.perf_counter() - t0, enclosed, sky)

@@ -9,11 +9,15 @@ import numpy as np
 @dataclass
 class Directional:
     """direction (k,3) unit vector of travel; irradiance (k,3) W/m^2 on a facing surface;
-    half_angle (k,) rad of the source cone."""
+    half_angle (k,) rad of the source cone; ``convolution`` (k,) bool: the source may cast its
+    shadows through convolution links (distant lights and suns; not the cells of a sky, whose
+    shadows are wide and soft and whose blockers - a window's wall - are rarely the parallel
+    planes the convolution assumes). None: all may."""
 
     direction: np.ndarray
     irradiance: np.ndarray
     half_angle: np.ndarray
+    convolution: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.direction)

@@ -22,18 +22,43 @@ def _dot(a, b):
 
 
 @njit(cache=True)
-def _facing(projected, r, wx, wy, wz, dirs):
-    """Area fraction of cluster r facing unit direction w (interpolated between bins)."""
-    tot = 0.0
+def cone_cosine(c, half_angle):
+    """Mean of max(cos, 0) over a cone of directions of half-angle ``half_angle`` whose axis
+    makes cosine ``c`` with a surface normal, scaled so a cone wholly above the surface gives
+    ``c``: the irradiance of a uniform cone over its value facing the surface (E / E_perp),
+    exact where the horizon cuts the cone (the clipped-sphere-light formula: Snyder 1996, as
+    written in Lagarde & de Rousiers 2014, "Moving Frostbite to PBR", eq. 17)."""
+    s2 = math.sin(half_angle) ** 2
+    if s2 <= 0.0 or c * c >= s2:
+        return max(c, 0.0)
+    st = math.sqrt(max(0.0, 1.0 - c * c))
+    x = math.sqrt(1.0 / s2 - 1.0)
+    y = -x * c / st
+    sy = st * math.sqrt(max(0.0, 1.0 - y * y))
+    e = (c * math.acos(min(max(y, -1.0), 1.0)) - x * sy) * s2 + math.atan2(sy, x)
+    return max(e, 0.0) / (math.pi * s2)
+
+
+@njit(cache=True)
+def cone_cosines(c, half_angle):
+    """:func:`cone_cosine` of arrays ``c`` (k,) and ``half_angle`` (k,)."""
+    out = np.empty(c.shape[0])
+    for i in range(c.shape[0]):
+        out[i] = cone_cosine(c[i], half_angle[i])
+    return out
+
+
+@njit(cache=True)
+def _facing(lo, hi, patch_normal, patch_area, wx, wy, wz, half_angle):
+    """Irradiance fraction of the patches [lo, hi) (a cluster's members) from a distant cone
+    toward unit direction w of half-angle ``half_angle``: the area-weighted mean of the clipped
+    cone cosine of each patch, exact for any mix of orientations."""
     acc = 0.0
-    for d in range(dirs.shape[0]):
-        c = wx * dirs[d, 0] + wy * dirs[d, 1] + wz * dirs[d, 2]
-        if c > 0.0:
-            c2 = c * c
-            c4 = c2 * c2
-            v = c4 * c4
-            tot += v
-            acc += v * projected[r, d]
+    tot = 0.0
+    for p in range(lo, hi):
+        c = wx * patch_normal[p, 0] + wy * patch_normal[p, 1] + wz * patch_normal[p, 2]
+        acc += patch_area[p] * cone_cosine(c, half_angle)
+        tot += patch_area[p]
     return acc / tot if tot > 0.0 else 0.0
 
 
@@ -132,8 +157,9 @@ def _fine_mean(r, e, verts, nverts, normal, centre):
 
 @njit(cache=True, parallel=True)
 def geometric_terms(recv, emit, kind, verts, nverts, normal, centre, lo, hi, area, samples,
-                    sample_n, sample_w, sample_cover, projected, dirs, emit_samples, emit_sample_n,
-                    emit_sample_a, node_object, dir_direction, tol, corners, tri_residual):
+                    sample_n, sample_w, sample_cover, patch_lo, patch_hi, patch_normal, patch_area,
+                    emit_samples, emit_sample_n,
+                    emit_sample_a, node_object, dir_direction, dir_half_angle, tol, corners, tri_residual):
     """(F, F_dev, F_hi, shape, curved) per link; F_hi == 0 means no transfer is possible.
 
     ``shape`` (L,4): the form factor at each receiver sample over the link's F (weighted mean 1),
@@ -155,13 +181,14 @@ def geometric_terms(recv, emit, kind, verts, nverts, normal, centre, lo, hi, are
         if e < 0:
             d = dir_direction[-e - 1]
             if rc:
-                # The fraction of the cluster's area facing the light.
-                est = _facing(projected, r, -d[0], -d[1], -d[2], dirs)
+                # The members' mean response to the light (their area facing it).
+                est = _facing(patch_lo[r], patch_hi[r], patch_normal, patch_area, -d[0], -d[1], -d[2],
+                              dir_half_angle[-e - 1])
                 f[li] = est
                 f_dev[li] = min(1.0, 2.0 * est)
                 f_hi[li] = min(1.0, 2.0 * est)
             else:
-                c = max(0.0, -_dot(normal[r], d))
+                c = cone_cosine(-_dot(normal[r], d), dir_half_angle[-e - 1])
                 f[li] = c
                 f_hi[li] = c
             continue
@@ -313,7 +340,7 @@ def geometric_terms(recv, emit, kind, verts, nverts, normal, centre, lo, hi, are
 
 @njit(cache=True, parallel=True)
 def build_rays(recv, emit, samples, sample_n, emit_samples, emit_sample_n, dir_direction,
-               dir_half_angle, disk, n_rays, eps, far):
+               dir_half_angle, n_rays, eps, far):
     """Ray end points for ``n_rays`` rays per link, their applicability, transfer kernel and
     the emitter sample each ray aims at (see links.visibility)."""
     L = recv.shape[0]
@@ -368,15 +395,16 @@ def build_rays(recv, emit, samples, sample_n, emit_samples, emit_sample_n, dir_d
                 t2x = d1 * t1z - d2_ * t1y
                 t2y = d2_ * t1x - d0 * t1z
                 t2z = d0 * t1y - d1 * t1x
-                tn = math.tan(dir_half_angle[j])
-                px, py = disk[k % 16, 0], disk[k % 16, 1]
-                wx = d0 + tn * (px * t1x + py * t2x)
-                wy = d1 + tn * (px * t1y + py * t2y)
-                wz = d2_ + tn * (px * t1z + py * t2z)
-                ln = math.sqrt(wx * wx + wy * wy + wz * wz)
-                wx /= ln
-                wy /= ln
-                wz /= ln
+                # Stratified over the cone's solid angle (equal-area rings, golden-angle turns
+                # from a per-link start): n_rays rays cover the whole cone, not its middle.
+                ring = (k + r * 5 + j * 3) % n_rays
+                ct = 1.0 - (ring + 0.5) / n_rays * (1.0 - math.cos(dir_half_angle[j]))
+                st = math.sqrt(max(0.0, 1.0 - ct * ct))
+                ph = (k * 2.399963229728653 + ((r * 2654435761 + j * 40503) % 4096) * (2 * PI / 4096))
+                px, py = st * math.cos(ph), st * math.sin(ph)
+                wx = ct * d0 + px * t1x + py * t2x
+                wy = ct * d1 + px * t1y + py * t2y
+                wz = ct * d2_ + px * t1z + py * t2z
                 targets[i, 0] = origins[i, 0] + wx * far
                 targets[i, 1] = origins[i, 1] + wy * far
                 targets[i, 2] = origins[i, 2] + wz * far
@@ -390,7 +418,8 @@ def build_rays(recv, emit, samples, sample_n, emit_samples, emit_sample_n, dir_d
 @njit(cache=True, parallel=True)
 def reduce_visibility(blocked, applicable, kern, es, n_rays):
     """Per link: kernel-weighted visible fraction V, state (0 none, 1 partial, 2 full) and the
-    visible-kernel weights of the 4 emitter samples (sum 1)."""
+    visible-kernel weights of the 4 emitter samples (sum 1). V = -1 where no ray applies (no
+    receiver sample faces the emitter): the samples say nothing about the members that do."""
     L = blocked.shape[0] // n_rays
     v = np.ones(L)
     state = np.full(L, 1, dtype=np.int8)
@@ -414,6 +443,8 @@ def reduce_visibility(blocked, applicable, kern, es, n_rays):
             v[li] = kclear / ksum
         elif napp > 0:
             v[li] = nclear / napp
+        else:
+            v[li] = -1.0
         if napp > 0:
             if nclear == 0:
                 state[li] = 0

@@ -15,8 +15,9 @@ interpolated field can be from it:
   normal, a cluster receiver at four member surface points with the members' normals. F_hi is
   the rigorous A_S/(pi d_min^2) for separated boxes; touching boxes must split unless both ends
   lie in one connected object (then twice the sampled estimates); F_dev = F_hi;
-* directional light: the receiver cosine, exact on a planar element (a cluster receiver: the
-  fraction of its area facing the light).
+* directional light: the receiver cosine averaged over the light's cone (exact on a planar
+  element, also where its horizon cuts the cone: :func:`kernels.cone_cosine`; a cluster
+  receiver: the fraction of its area facing the light).
 
 Visibility: one ray per receiver sample to an emitter sample (or along a directional light's
 cone); samples of clusters lie on member surfaces. States: 0 all blocked, 1 partial, 2 proven
@@ -28,7 +29,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..prepare.directions import DIRS
 from ..prepare.hierarchy import Hierarchy
 from ..prepare.lights import Directional
 from ..prepare.raytrace import RayScene
@@ -39,11 +39,6 @@ from .shaft import blocker_candidates
 VIS_DEFERRED, VIS_NONE, VIS_PARTIAL, VIS_FULL = -1, 0, 1, 2
 CORNERS = corner_extrapolation()
 TRI_RESIDUAL = tri_residual()
-# Fixed cone offsets for directional lights with an angle: 16 points in the unit disk.
-_DISK = np.array([[np.cos(a) * r, np.sin(a) * r] for r, a in
-                  zip(np.sqrt((np.arange(16) + 0.5) / 16), np.arange(16) * 2.399963229728653)])
-
-
 def geometric_terms(h: Hierarchy, recv: np.ndarray, emit: np.ndarray, dirl: Directional,
                     emission):
     """(F, F_dev, F_hi, shape (L,4), curved (L,)) for pairs; F_hi == 0 means no transfer is
@@ -55,8 +50,9 @@ def geometric_terms(h: Hierarchy, recv: np.ndarray, emit: np.ndarray, dirl: Dire
         np.ascontiguousarray(recv, dtype=np.int64), np.ascontiguousarray(emit, dtype=np.int64),
         nd.kind[:n], nd.verts[:n], nd.nverts[:n], nd.normal[:n], nd.centre[:n], nd.lo[:n],
         nd.hi[:n], nd.area[:n], nd.samples[:n], nd.sample_n[:n], nd.sample_w[:n],
-        nd.sample_cover[:n], h.projected, DIRS, emission[0][:n], emission[1][:n], emission[2][:n],
-        h.node_object(), dirs,
+        nd.sample_cover[:n], nd.patch_lo[:n], nd.patch_hi[:n], h.patches.normal, h.patches.area,
+        emission[0][:n], emission[1][:n], emission[2][:n],
+        h.node_object(), dirs, dirl.half_angle if len(dirl) else np.zeros(1),
         1e-9 * h.diagonal_m, CORNERS, TRI_RESIDUAL)
 
 
@@ -82,7 +78,7 @@ def visibility(h: Hierarchy, rays: RayScene, recv: np.ndarray, emit: np.ndarray,
     half = dirl.half_angle if len(dirl) else np.zeros(1)
     o, t, app, kern, es = kernels.build_rays(
         np.ascontiguousarray(recv, dtype=np.int64), np.ascontiguousarray(emit, dtype=np.int64),
-        nd.samples[:n], nd.sample_n[:n], emission[0][:n], emission[1][:n], dirs, half, _DISK,
+        nd.samples[:n], nd.sample_n[:n], emission[0][:n], emission[1][:n], dirs, half,
         n_rays, rays.epsilon_m, 4.0 * h.diagonal_m)
     blocked = rays.occluded_where(o, t, app)
     return kernels.reduce_visibility(blocked, app, kern, es, n_rays)
@@ -97,7 +93,8 @@ def blocker_candidates_for(h: Hierarchy, recv: np.ndarray, emit: np.ndarray, dir
         np.ascontiguousarray(recv, dtype=np.int64), np.ascontiguousarray(emit, dtype=np.int64),
         nd.kind[:n], nd.lo[:n], nd.hi[:n], nd.normal[:n], nd.centre[:n], nd.first_child[:n],
         nd.n_children[:n], nd.patch_lo[:n],
-        nd.patch_hi[:n], h.root, dirs, 2.0 * h.diagonal_m, 1e-7 * h.diagonal_m)
+        nd.patch_hi[:n], h.root, dirs, dirl.half_angle if len(dirl) else np.zeros(1),
+        2.0 * h.diagonal_m, 1e-7 * h.diagonal_m)
 
 
 def fine_means(h: Hierarchy, recv: np.ndarray, emit: np.ndarray) -> np.ndarray:

@@ -117,6 +117,7 @@ class RefineStats:
     split_emitter: int = 0
     proven_visible: int = 0
     smooth_shadow_stops: int = 0
+    unknown_visibility: int = 0       # links none of whose receiver samples faced the light
     small_cluster_self: int = 0
 
 
@@ -300,20 +301,26 @@ class Refiner:
             vs = np.where(vs == VIS_FULL, VIS_PARTIAL, vs).astype(np.int8)
             v[cast], vis[cast], ew[cast] = vv, vs, ww
             st.rays_links += int(cast.sum())
+        # No sample of the receiver faces the light (a cluster whose sampled members face away):
+        # its visibility is unknown; the receiver is opened where it can be, else taken as clear.
+        unknown = v < 0
+        v[unknown] = 1.0
+        st.unknown_visibility += int(unknown.sum())
         cand = Links(r, e, f.astype(np.float32), f_dev.astype(np.float32), f_hi.astype(np.float32),
                      v.astype(np.float32), vis, ew, shape, no_bins, no_w)
-        # All rays blocked is only a sample: it is trusted (link dropped) once the link could not
-        # carry more than eps_max anyway; otherwise the link is refined like a partial one.
+        # The error bound does not depend on V, so which links are accepted here does not depend
+        # on the sampled rays. A link about to be accepted with sampled visibility gets its V from
+        # 16 fresh rays, independent of the 4 that were cast: re-casting only where the 4 were
+        # all blocked would select the bright outcomes (biased bright in every penumbra);
+        # dropping on 4 blocked rays would leave the visibility of a small opening to chance.
         err = self.error(cand, rho)
-        # Four blocked rays are a thin sample: before a link is dropped as occluded, all 16
-        # pairings of its ends' samples are tried (dropping partly visible links would bias
-        # every shadowed receiver dark).
         unsplittable = ~self.splittable(r) & ~self.splittable(e)
-        recheck = (vis == VIS_NONE) & ((err <= thr.eps_max) | unsplittable) & ~low & need_v
+        recheck = cast & ((err <= thr.eps_max) | unsplittable) & ~low
         if np.any(recheck) and thr.n_rays < 16:
             vv, vs, ww = visibility(self.h, self.rays, r[recheck], e[recheck], self.dirl, 16,
                                     self.emission())
             vs = np.where(vs == VIS_FULL, VIS_PARTIAL, vs).astype(np.int8)
+            vv = np.where(vv < 0, 1.0, vv)
             v[recheck], vis[recheck], ew[recheck] = vv, vs, ww
             cand = Links(r, e, f.astype(np.float32), f_dev.astype(np.float32), f_hi.astype(np.float32),
                      v.astype(np.float32), vis, ew, shape, no_bins, no_w)
@@ -328,12 +335,13 @@ class Refiner:
                 vv, vs, ww = visibility(self.h, self.rays, r[stop], e[stop], self.dirl, 16,
                                         self.emission())
                 vs = np.where(vs == VIS_FULL, VIS_PARTIAL, vs).astype(np.int8)
+                vv = np.where(vv < 0, 1.0, vv)
                 v[stop], vis[stop], ew[stop] = vv, vs, ww
                 cand.v[stop], cand.vis[stop], cand.ew[stop] = vv, vs, ww
                 st.rays_links += int(stop.sum())
             st.smooth_shadow_stops += int(stop.sum())
         occluded = vis == VIS_NONE
-        good = need_v & ((err <= thr.eps_max) | low | stop) & ~conv
+        good = need_v & ((err <= thr.eps_max) | low | stop) & ~conv & ~(unknown & self.splittable(r))
         st.dropped_occluded += int((good & occluded).sum())
         accept = dark | (good & ~occluded)
         split = need_v & ~good & ~conv

@@ -13,6 +13,8 @@ visible; the refiner then casts no rays for it or its children (DESIGN.md §6.3)
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit, prange
 
@@ -94,18 +96,22 @@ def _behind(blo, bhi, p, n, tol):
 
 
 @njit(cache=True)
-def emitter_box(e, lo, hi, rlo, rhi, dir_direction, far):
+def emitter_box(e, lo, hi, rlo, rhi, dir_direction, dir_half_angle, far):
     """The emitter end of a shaft: the node's box, or (a directional light ``-e-1``) the
-    receiver's box moved ``far`` toward the light."""
+    receiver's box moved ``far`` toward the light and grown by the cone's radius there
+    (far tan(half-angle)), so that the shaft holds every ray of the cone."""
     elo = np.empty(3)
     ehi = np.empty(3)
+    grow = 0.0
+    if e < 0:
+        grow = far * math.tan(min(dir_half_angle[-e - 1], 1.5))
     for c in range(3):
         if e >= 0:
             elo[c] = lo[e, c]
             ehi[c] = hi[e, c]
         else:
-            elo[c] = rlo[c] - dir_direction[-e - 1, c] * far
-            ehi[c] = rhi[c] - dir_direction[-e - 1, c] * far
+            elo[c] = rlo[c] - dir_direction[-e - 1, c] * far - grow
+            ehi[c] = rhi[c] - dir_direction[-e - 1, c] * far + grow
     return elo, ehi
 
 
@@ -129,7 +135,7 @@ def cannot_block(blo, bhi, slo, shi, lines, nl, rc, rn, use_r, ec, en, use_e, to
 
 @njit(cache=True, parallel=True)
 def blocker_candidates(recv, emit, kind, lo, hi, normal, centre, first_child, n_children,
-                       patch_lo, patch_hi, root, dir_direction, far, tol):
+                       patch_lo, patch_hi, root, dir_direction, dir_half_angle, far, tol):
     """(L,) bool: some surface other than the link's own may block it.
 
     Surfaces on or behind an element end's plane are skipped too: a ray leaving the front of a
@@ -141,7 +147,7 @@ def blocker_candidates(recv, emit, kind, lo, hi, normal, centre, first_child, n_
         e = emit[li]
         rlo = lo[r]
         rhi = hi[r]
-        elo, ehi = emitter_box(e, lo, hi, rlo, rhi, dir_direction, far)
+        elo, ehi = emitter_box(e, lo, hi, rlo, rhi, dir_direction, dir_half_angle, far)
         e_plo = patch_lo[e] if e >= 0 else -1
         e_phi = patch_hi[e] if e >= 0 else -1
         ee = max(e, 0)

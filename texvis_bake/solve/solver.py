@@ -146,7 +146,7 @@ def _leaf_form_factors(h, links: Links, dirl: Directional, textures: ConvTexture
         out.append(f[:, 0])
     f_tex = np.zeros(n)
     if textures is not None and len(textures):
-        dark = Directional(dirl.direction, np.zeros_like(dirl.irradiance), dirl.half_angle)
+        dark = Directional(dirl.direction, np.zeros_like(dirl.irradiance), dirl.half_angle, dirl.convolution)
         f_tex = textures.leaf_irradiance(ones, dark, n)[:, 0]
     leaf = is_leaf & (nd.kind[:n] != CLUSTER)
     return np.where(leaf, out[0], 0.0), np.where(leaf, out[1], 0.0), np.where(leaf, f_tex, 0.0)
@@ -453,7 +453,7 @@ def solve(prepared: Prepared, cfg: SolverConfig, progress=None, budget: Budget |
     if cfg.indirect == "rays":
         if progress:
             progress(f"indirect light: tracing rays from {int((h.nodes.n_children[:h.nodes.n] == 0).sum()):,} leaves")
-        texture_source_b = _rays_indirect(prepared, cfg, params, state, links, textures, stats, budget)
+        texture_source_b = _rays_indirect(prepared, cfg, params, state, links, textures, stats, budget, progress)
     else:
         # Residual: one more sweep measures how far the answer is from a fixed point.
         b_before = state.b.copy()
@@ -476,7 +476,8 @@ INDIRECT_SPLIT_ALPHA = 0.25
 
 
 def _rays_indirect(prepared: Prepared, cfg: SolverConfig, params: ResolvedParameters, state: _State,
-                   links: Links, textures: ConvTextures, stats: SolveStats, budget: Budget) -> np.ndarray:
+                   links: Links, textures: ConvTextures, stats: SolveStats, budget: Budget,
+                   progress=None) -> np.ndarray:
     """Direct light through the links (one gather from the exitance), then every later bounce
     by ray transport (solve.transport); ``state`` gets the sum. Returns what the convolution
     textures carry: the exitance, pulled up the hierarchy."""
@@ -493,11 +494,15 @@ def _rays_indirect(prepared: Prepared, cfg: SolverConfig, params: ResolvedParame
     stats.seconds_iterate += time.perf_counter() - t0
     t0 = time.perf_counter()
     k = rays_per_leaf(int((nd.rho_max[:n] > 0).sum()), quality_factor(cfg.quality), cfg.indirect_rays)
-    tr = build_transport(prepared, k, cfg.seed, budget)
+    say = progress or (lambda *a, **kw: None)
+    n_leaves = int((nd.n_children[:n] == 0).sum())
+    tr = build_transport(prepared, k, cfg.seed, budget, progress=lambda f: say(
+        f"indirect light: tracing {k} rays from each of {n_leaves:,} leaves", fraction=f))
     rows = tr.leaves
     reflected = state.b[rows] - nd.exitance[:n][rows]
     res = sum_bounces(tr, nd.rho[:n][rows], reflected, cfg.tolerance * params.display_white_w_m2,
-                      cfg.max_bounces, budget)
+                      cfg.max_bounces, budget, progress=lambda b, f: say(
+                          f"indirect light: bounce {b + 1}", fraction=f))
     add = np.zeros((n, 3))
     add[rows] = res.b_leaf
     state.b_samples[rows] += res.b_leaf[:, None, :]

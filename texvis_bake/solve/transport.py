@@ -114,9 +114,10 @@ def _cosine_ray_chunks(prepared, nodes: np.ndarray, side: int, rng: np.random.Ge
         yield c0, len(ids), d, rays.intersect(o, d)
 
 
-def build_transport(prepared, k: int, seed: int, budget: Budget | None = None) -> RayTransport:
+def build_transport(prepared, k: int, seed: int, budget: Budget | None = None,
+                    progress=None) -> RayTransport:
     """Cast ``k`` rays from every reflecting leaf element of ``prepared.hierarchy`` and record
-    the leaf each one lands on."""
+    the leaf each one lands on. ``progress(fraction)``, if given, is called after each chunk."""
     t0 = time.perf_counter()
     h = prepared.hierarchy
     nd = h.nodes
@@ -135,6 +136,8 @@ def build_transport(prepared, k: int, seed: int, budget: Budget | None = None) -
     parts = []
     cast = 0
     nn = nd.n_children[:n], nd.first_child[:n], nd.nverts[:n]
+    if progress is not None:
+        progress(0.0)
     for c0, m, d, (prim, _, u, v) in _cosine_ray_chunks(prepared, leaves[receivers], side, rng):
         cast += len(prim)
         target = np.empty(len(prim), dtype=np.int32)
@@ -146,6 +149,8 @@ def build_transport(prepared, k: int, seed: int, budget: Budget | None = None) -
         parts.append(target[keep])
         if budget is not None:
             budget.check("tracing indirect light")
+        if progress is not None:
+            progress((c0 + m) / max(len(receivers), 1))
     offsets = np.zeros(len(receivers) + 1, dtype=np.int64)
     np.cumsum(counts, out=offsets[1:])
     hit_leaf = np.concatenate(parts) if parts else np.zeros(0, dtype=np.int32)
@@ -248,12 +253,14 @@ class IndirectResult:
 
 
 def sum_bounces(tr: RayTransport, rho_leaf: np.ndarray, reflected_leaf: np.ndarray, tol_abs: float,
-                max_bounces: int, budget: Budget | None = None) -> IndirectResult:
+                max_bounces: int, budget: Budget | None = None, progress=None) -> IndirectResult:
     """Indirect light at every leaf: the sum of bounces 2..max_bounces+1 of the light whose first
     reflection is ``reflected_leaf`` (L,3) W/m^2 (the direct light's reflected radiosity),
     with leaf reflectances ``rho_leaf`` (L,3). Stops once a bounce changes no leaf by more than
-    ``tol_abs`` W/m^2."""
+    ``tol_abs`` W/m^2. ``progress(bounces, fraction)``, if given, is called after each bounce;
+    the fraction is how far the largest change has fallen on a log scale toward ``tol_abs``."""
     t0 = time.perf_counter()
+    first = None
     rho_r = np.ascontiguousarray(rho_leaf[tr.receivers])
     total = np.zeros_like(reflected_leaf)
     current = np.ascontiguousarray(reflected_leaf, dtype=np.float64)
@@ -270,4 +277,8 @@ def sum_bounces(tr: RayTransport, rho_leaf: np.ndarray, reflected_leaf: np.ndarr
             break
         if budget is not None:
             budget.check("summing indirect bounces")
+        if progress is not None:
+            first = last if first is None else first
+            span = math.log(first / tol_abs) if first > tol_abs > 0 else 0.0
+            progress(bounces, math.log(first / last) / span if span > 0 and last > 0 else 0.0)
     return IndirectResult(total, bounces, last, time.perf_counter() - t0)

@@ -95,7 +95,7 @@ def select_blockers(recv, emit, rpoly, rnv, rnormal, rcentre, kind, lo, hi, norm
         distant = e < 0
         d = np.zeros(3)
         o = np.zeros(3)
-        elo, ehi = emitter_box(e, lo, hi, rlo, rhi, dir_direction, far)
+        elo, ehi = emitter_box(e, lo, hi, rlo, rhi, dir_direction, dir_half, far)
         ee = max(e, 0)
         use_e = not distant and kind[ee] != CLUSTER
         if distant:
@@ -231,12 +231,12 @@ def select_blockers(recv, emit, rpoly, rnv, rnormal, rcentre, kind, lo, hi, norm
 
 @njit(cache=True)
 def shaft_patches(recv, emit, rnormal, rcentre, nodes, kind, lo, hi, normal, centre, first_child,
-                  n_children, patch_lo, patch_hi, dir_direction, far, tol):
+                  n_children, patch_lo, patch_hi, dir_direction, dir_half, far, tol):
     """Patch-root node ids below ``nodes`` meeting the shaft of one pair, not behind either end
     (the receiver's plane: ``rcentre``, ``rnormal``)."""
     rlo = lo[recv]
     rhi = hi[recv]
-    elo, ehi = emitter_box(emit, lo, hi, rlo, rhi, dir_direction, far)
+    elo, ehi = emitter_box(emit, lo, hi, rlo, rhi, dir_direction, dir_half, far)
     ee = max(emit, 0)
     use_e = emit >= 0 and kind[ee] != CLUSTER
     slo = np.minimum(rlo, elo)

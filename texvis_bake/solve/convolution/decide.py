@@ -105,11 +105,14 @@ class Decider:
         self._outline: dict[int, tuple] = {}
 
     def eligible_source(self, e: np.ndarray) -> np.ndarray:
-        """(L,) bool: distant lights, elements, and clusters made only of emitting patches (a
-        SphereLight or an emissive mesh: drawn whole in the source image)."""
+        """(L,) bool: distant lights (not the cells of a sky: see prepare.lights.Directional),
+        elements, and clusters made only of emitting patches (a SphereLight or an emissive mesh:
+        drawn whole in the source image)."""
         nd = self.h.nodes
         out = e < 0
         el = ~out
+        if self.dirl.convolution is not None and np.any(out):
+            out[out] = self.dirl.convolution[-e[out] - 1]
         out[el] = nd.kind[e[el]] != CLUSTER
         if not hasattr(self, "_light_cluster"):
             pt = self.h.patches
@@ -252,10 +255,12 @@ class Decider:
         nd = h.nodes
         n = nd.n
         dirs = self.dirl.direction if len(self.dirl) else np.zeros((1, 3))
+        half = self.dirl.half_angle if len(self.dirl) else np.zeros(1)
         pn = shaft_patches(r, e, rnormal, rcentre, np.ascontiguousarray(nodes, np.int64), nd.kind[:n],
                            nd.lo[:n], nd.hi[:n],
                            nd.normal[:n], nd.centre[:n], nd.first_child[:n], nd.n_children[:n],
-                           nd.patch_lo[:n], nd.patch_hi[:n], dirs, 2.0 * h.diagonal_m, 1e-7 * h.diagonal_m)
+                           nd.patch_lo[:n], nd.patch_hi[:n], dirs, half, 2.0 * h.diagonal_m,
+                           1e-7 * h.diagonal_m)
         if len(pn) == 0:
             return np.zeros((0, 3, 3))
         tris = polygon_triangles(nd.verts[pn], nd.nverts[pn])[0]

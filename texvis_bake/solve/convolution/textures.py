@@ -24,6 +24,7 @@ from ...prepare.elements import descend, quad_inverse_bilinear
 from ...prepare.hierarchy import Hierarchy
 from ...prepare.lights import Directional
 from ..formfactor import points_to_polygons
+from ..kernels import cone_cosines
 from .decide import Plan
 from .mask import MaskTimes, ShadowMask, make_frame, shadow_mask
 
@@ -247,7 +248,8 @@ class ConvTextures:
         dist = emit < 0
         if np.any(dist):
             j = -emit[dist] - 1
-            out[dist] = np.maximum(-(normals[dist] * dirl.direction[j]).sum(axis=1), 0.0)
+            out[dist] = cone_cosines(np.ascontiguousarray(-(normals[dist] * dirl.direction[j]).sum(axis=1)),
+                                     np.ascontiguousarray(dirl.half_angle[j], dtype=np.float64))
         return out
 
     # ------------------------------------------------------------------ solving / reading
