@@ -5,7 +5,8 @@
 ``SRC_DIR`` (default ``../shared/scenes/classroom``): Bitterli's Mitsuba 0.6 version (``scene.xml``
 and 79 OBJs, 103,832 triangles, CC BY 3.0, NovaZeeke). Each shape keeps its material's diffuse
 reflectance (a bitmap's mean colour, decoded from sRGB; plastics their diffuse part; metals a
-grey 0.5) and its ``twosided`` flag. Mitsuba's analytic ``sunsky`` has no UsdLux counterpart:
+grey 0.5) and its ``twosided`` flag; the 221 m ground plane is left out (see
+:func:`classroom_usd`). Mitsuba's analytic ``sunsky`` has no UsdLux counterpart:
 the stage gets a DomeLight with a lat-long map (``OUT.exr``, 512 x 256) of the same sun
 direction, a clear sky (:func:`texvis_bake.bench.sky.sky_map`) whose sun - 5 degrees in radius, as the file's
 ``sunRadiusScale`` makes it - gives a facing surface about 5 x the sky's irradiance on the
@@ -41,7 +42,11 @@ def _reflectance(bsdf: ET.Element, src: Path) -> tuple[np.ndarray, bool]:
     return np.full(3, 0.5), double              # metals, and plastics without a diffuse part
 
 
-def classroom_usd(src: Path, out: Path) -> Path:
+def classroom_usd(src: Path, out: Path, max_extent_m: float | None = 100.0) -> Path:
+    """Write the stage (and its sky map beside it); shapes wider than ``max_extent_m`` (the file's
+    221 m ground plane) are left out: they set the scene diagonal (313 m with it, 50 m without)
+    from which the automatic ``area_min`` and display white follow, and the room would be
+    refined as if it were 6 x larger. None keeps them."""
     from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdShade
 
     from ..io import read_scene
@@ -71,6 +76,8 @@ def classroom_usd(src: Path, out: Path) -> Path:
         m = np.array([float(x) for x in shape.find("transform/matrix").get("value").split()]).reshape(4, 4)
         part = read_scene(f)
         pts = part.positions @ m[:3, :3].T + m[:3, 3]
+        if max_extent_m is not None and float(np.ptp(pts, axis=0).max()) > max_extent_m:
+            continue
         mesh = UsdGeom.Mesh.Define(stage, f"/classroom/{f.stem}")
         mesh.CreatePointsAttr([Gf.Vec3f(*p) for p in pts])
         mesh.CreateFaceVertexCountsAttr([3] * len(part.triangles))

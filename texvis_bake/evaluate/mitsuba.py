@@ -87,7 +87,13 @@ def _culling_integrator(mi, inner):
                 back = active & si.is_valid() & (dr.dot(si.n, ray.d) > 0)
                 back &= ~mi.has_flag(si.bsdf().flags(), mi.BSDFFlags.BackSide)
                 ray.o = dr.select(back, si.spawn_ray(ray.d).o, ray.o)
-            return inner.sample(scene, sampler, ray, medium, active)
+            # A camera ray that meets no surface sees the background black, as in the preview
+            # (not the sky: the bake has no texels there to compare).
+            hit = scene.ray_intersect(ray, active).is_valid()
+            spec, valid, aovs = inner.sample(scene, sampler, ray, medium, active)
+            if scalar:
+                return (spec if hit else mi.Spectrum(0.0)), valid, aovs
+            return dr.select(hit, spec, mi.Spectrum(0.0)), valid, aovs
 
         def aov_names(self):
             return []
