@@ -174,3 +174,10 @@ def test_window_room_sample_matches_the_reference_per_surface(sample):
         ours = solution.evaluate(tri, bary).mean(axis=0)
         rel = abs(float((ours - ref) @ LUMINANCE) / float(ref @ LUMINANCE))
         assert rel < 0.05, f"{name}: solver {ours} vs reference {ref}"
+
+
+def test_links_indirect_refuses_a_sky():
+    from texvis_bake.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="DomeLight"):
+        solve(prepare(_open_floor()), SolverConfig(quality="draft", indirect="links"))

@@ -125,7 +125,7 @@ class SolverConfig:
         "hierarchy's links like the direct light (the seed's method; cluster links carry it "
         "between distant groups), 'rays' by a fixed set of rays cast from every leaf element "
         "(solve.transport: needs no energy normalisation, refines links only for the direct "
-        "light).", choices=("links", "rays"))
+        "light; scenes with a DomeLight need 'rays').", choices=("links", "rays"))
     indirect_rays: int | None = param(
         None, "", "With indirect = 'rays': rays per leaf element (rounded up to a square). "
         "Default: about 4.2 million x f in all, between 64 f (at least 16) and 1024 per leaf.",

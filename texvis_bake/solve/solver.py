@@ -16,6 +16,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from ..config import SolverConfig, quality_factor, quality_level
+from ..errors import ConfigError
 from ..limits import Budget
 from ..prepare import Prepared
 from ..prepare.directions import DIRS
@@ -342,6 +343,10 @@ def solve(prepared: Prepared, cfg: SolverConfig, progress=None, budget: Budget |
     For reproducible results solve each configuration on a fresh ``prepare(scene)`` (as the
     pipeline, the sweep and the benchmarks do)."""
     t_start = time.perf_counter()
+    if cfg.indirect == "links" and prepared.sky is not None and len(prepared.sky):
+        # Measured on the window room: sky light through links loses 30-75 % of the room's light.
+        raise ConfigError("indirect = 'links' does not carry DomeLight (sky) light yet; use the "
+                          "default indirect = 'rays'")
     budget = budget or Budget(cfg.time_limit, cfg.max_memory)
     h = prepared.hierarchy
     params = resolve_parameters(prepared, cfg)
