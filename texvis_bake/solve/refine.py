@@ -302,9 +302,13 @@ class Refiner:
             v[cast], vis[cast], ew[cast] = vv, vs, ww
             st.rays_links += int(cast.sum())
         # No sample of the receiver faces the light (a cluster whose sampled members face away):
-        # its visibility is unknown; the receiver is opened where it can be, else taken as clear.
-        unknown = v < 0
-        v[unknown] = 1.0
+        # its visibility is unknown and taken as clear. Under a distant light (a sky cell below
+        # the horizon, a low sun) the few members that do face it would receive the whole
+        # cluster's share (a table leg beside a floor got 18x its light): there the receiver is
+        # opened where it can be. (For surface emitters it is not: the production interiors'
+        # links grew 1.4-2.3x for no change in their error.)
+        unknown = (v < 0) & (e < 0)
+        v[v < 0] = 1.0
         st.unknown_visibility += int(unknown.sum())
         cand = Links(r, e, f.astype(np.float32), f_dev.astype(np.float32), f_hi.astype(np.float32),
                      v.astype(np.float32), vis, ew, shape, no_bins, no_w)
