@@ -28,6 +28,9 @@ import math
 
 import numpy as np
 
+# Rec. 709 / sRGB luminance weights of linear RGB.
+LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
+
 
 def light_radiance(intensity: float, exposure: float, color, *, diffuse: float = 1.0,
                    temperature_rgb=None) -> np.ndarray:

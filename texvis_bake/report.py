@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from .outputs import atomic_path
+from .radiometry import LUMINANCE
 
 
 def peak_memory_mb() -> float:
@@ -91,9 +92,7 @@ def _sky(scene, prepared) -> dict:
     sky = prepared.sky
     if not scene.skies:
         return {"skies": 0, "why_not": "the scene has no DomeLight"}
-    # Power of a cone: its radiance L = E_perp / (pi sin^2 a) times its solid angle.
-    lum = sky.irradiance_w_m2 @ np.array([0.2126, 0.7152, 0.0722])
-    power = lum / np.maximum(np.pi * np.sin(sky.half_angle_rad) ** 2, 1e-300) * sky.solid_angle_sr
+    power = (sky.radiance_w_m2_sr @ LUMINANCE) * sky.solid_angle_sr
     suns = sky.is_sun
     share = float(power[suns].sum() / power.sum()) if power.sum() > 0 else 0.0
     return {"skies": len(scene.skies), "sources": len(sky), "suns": int(suns.sum()),

@@ -69,20 +69,29 @@ class Sky:
 
     def texel_solid_angles(self) -> np.ndarray:
         """(h,w) sr: solid angle of each map texel (they sum to 4 pi)."""
-        h, w = self.radiance_w_m2_sr.shape[:2]
-        edges = np.cos(np.linspace(0.0, np.pi, h + 1))
-        return np.repeat(((edges[:-1] - edges[1:]) * 2 * np.pi / w)[:, None], w, axis=1)
+        return latlong_solid_angles(*self.radiance_w_m2_sr.shape[:2])
 
-    def radiance_toward(self, directions: np.ndarray) -> np.ndarray:
-        """(k,3) radiance arriving from world ``directions`` (k,3) (unit vectors toward the sky;
-        nearest map texel)."""
+    def texel_of(self, directions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(row (k,), column (k,)) int64 of the map texel holding each world direction (k,3)
+        (unit vectors toward the sky)."""
         h, w = self.radiance_w_m2_sr.shape[:2]
         local = np.asarray(directions, dtype=np.float64) @ self.world_from_sky   # inverse rotation
         lat = np.arcsin(np.clip(local[:, 1], -1.0, 1.0))
         lon = np.arctan2(local[:, 0], local[:, 2])
         row = np.clip(((np.pi / 2 - lat) / np.pi * h).astype(np.int64), 0, h - 1)
         col = np.clip(((np.pi - lon) / (2 * np.pi) * w).astype(np.int64), 0, w - 1)
+        return row, col
+
+    def radiance_toward(self, directions: np.ndarray) -> np.ndarray:
+        """(k,3) radiance arriving from world ``directions`` (k,3) (nearest map texel)."""
+        row, col = self.texel_of(directions)
         return self.radiance_w_m2_sr[row, col].astype(np.float64)
+
+
+def latlong_solid_angles(h: int, w: int) -> np.ndarray:
+    """(h,w) sr: solid angle of each texel of an h x w lat-long map (they sum to 4 pi)."""
+    edges = np.cos(np.linspace(0.0, np.pi, h + 1))
+    return np.repeat(((edges[:-1] - edges[1:]) * 2 * np.pi / w)[:, None], w, axis=1)
 
 
 def latlong_directions(h: int, w: int) -> np.ndarray:
@@ -365,9 +374,9 @@ class SceneBuilder:
             raise ReadError(self.source, "sky radiance must be finite and non-negative"
                             + (f" (texture {texture})" if texture else ""), name)
         rot = np.asarray(world_from_sky, dtype=np.float64).reshape(3, 3)
-        u, _, vt = np.linalg.svd(rot)
         if not np.all(np.isfinite(rot)):
             raise ReadError(self.source, "sky has a non-finite transform", name)
+        u, _, vt = np.linalg.svd(rot)
         self.skies.append(Sky(name, rad, u @ vt, texture))      # the rotation part only
 
     def build(self, coincident: str = "merge") -> Scene:

@@ -11,9 +11,8 @@ import math
 
 import numpy as np
 
+from .radiometry import LUMINANCE
 from .scene import Sky
-
-LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
 
 
 class SkySampler:
@@ -46,11 +45,7 @@ class SkySampler:
 
     def pdf(self, directions: np.ndarray) -> np.ndarray:
         """(k,) solid-angle density of :meth:`sample` at world ``directions``."""
-        local = np.asarray(directions, dtype=np.float64) @ self.sky.world_from_sky
-        lat = np.arcsin(np.clip(local[:, 1], -1.0, 1.0))
-        lon = np.arctan2(local[:, 0], local[:, 2])
-        row = np.clip(((np.pi / 2 - lat) / np.pi * self.h).astype(np.int64), 0, self.h - 1)
-        col = np.clip(((np.pi - lon) / (2 * np.pi) * self.w).astype(np.int64), 0, self.w - 1)
+        row, col = self.sky.texel_of(directions)
         t = row * self.w + col
         return self.p_texel[t] / self.omega[t]
 

@@ -346,13 +346,13 @@ def _rays(x, nrm, g_point, g_local, g_ref, g_m, r0, pverts, pnv, pnormal, ddir, 
                 ct = 1.0 - a * (1.0 - math.cos(dhalf[d]))
                 st = math.sqrt(max(0.0, 1.0 - ct * ct))
                 cp, sp = math.cos(2.0 * math.pi * b), math.sin(2.0 * math.pi * b)
-                targets[r, 0] = o0 + (wx * ct + (ux * cp + vx * sp) * st) * far
-                targets[r, 1] = o1 + (wy * ct + (uy * cp + vy * sp) * st) * far
-                targets[r, 2] = o2 + (wz * ct + (uz * cp + vz * sp) * st) * far
+                dx = wx * ct + (ux * cp + vx * sp) * st
+                dy = wy * ct + (uy * cp + vy * sp) * st
+                dz = wz * ct + (uz * cp + vz * sp) * st
+                targets[r, 0], targets[r, 1], targets[r, 2] = o0 + dx * far, o1 + dy * far, o2 + dz * far
                 # Cosine-weighted: rays under the horizon carry nothing (the group's unoccluded
                 # irradiance is the cone's clipped integral, cone_cosine).
-                kern[r] = max(0.0, (wx * ct + (ux * cp + vx * sp) * st) * n[0] + (wy * ct + (uy * cp + vy * sp) * st) * n[1]
-                              + (wz * ct + (uz * cp + vz * sp) * st) * n[2])
+                kern[r] = max(0.0, dx * n[0] + dy * n[1] + dz * n[2])
                 continue
             v = pverts[ref]
             ne = pnormal[ref]

@@ -617,11 +617,11 @@ class _UsdReader:
         fmt = str(_get(dome.GetTextureFormatAttr(), t, "automatic"))
         tex = _get(dome.GetTextureFileAttr(), t, None)
         texture = None
-        if tex is not None and tex.path and fmt not in ("latlong", "automatic"):
-            self._unsupported(prim, f"texture {tex.path} has format {fmt!r}: only lat-long maps are "
-                              "read; convert the map to lat-long")
-            return
         if tex is not None and tex.path:
+            if fmt not in ("latlong", "automatic"):
+                self._unsupported(prim, f"texture {tex.path} has format {fmt!r}: only lat-long maps are "
+                                  "read; convert the map to lat-long")
+                return
             f = self._local_file(tex)
             if not f.is_file():
                 raise ReadError(self.path, f"DomeLight texture not found: {tex.path}", name)

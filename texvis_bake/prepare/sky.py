@@ -21,9 +21,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..scene import Sky, latlong_directions
+from ..radiometry import LUMINANCE
+from ..scene import Sky, latlong_directions, latlong_solid_angles
 
-LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
 SOURCES_MEDIUM = 64          # sky cells at quality medium (x sqrt(f) at other qualities)
 VARIATION_SPLIT = 0.1        # refine while this share of the power is variation within cells
 SUN_RADIANCE = 50.0          # a texel over this x the sky's mean radiance is part of a sun ...
@@ -37,10 +37,13 @@ MIN_HEIGHT = 128             # ... and repeated up to at least this many (cells 
 class SkySources:
     """Distant sources of the scene's skies. ``direction`` (k,3) unit travel direction (away from
     the sky), ``irradiance_w_m2`` (k,3) E_perp, ``half_angle_rad`` (k,), ``solid_angle_sr`` (k,),
-    ``is_sun`` (k,) bool; ``sky`` (k,) index into the scene's skies. ``stats`` goes to the report."""
+    ``is_sun`` (k,) bool; ``sky`` (k,) index into the scene's skies; ``radiance_w_m2_sr`` (k,3)
+    each cone's mean radiance (its power per unit area is radiance x solid angle). ``stats`` goes
+    to the report."""
 
     direction: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     irradiance_w_m2: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    radiance_w_m2_sr: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     half_angle_rad: np.ndarray = field(default_factory=lambda: np.zeros(0))
     solid_angle_sr: np.ndarray = field(default_factory=lambda: np.zeros(0))
     is_sun: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
@@ -74,11 +77,6 @@ def _work_map(sky: Sky) -> np.ndarray:
     num = mm.reshape(hh, f, ww, fw, 3).sum(axis=(1, 3))
     den = omega.reshape(hh, f, ww, fw).sum(axis=(1, 3))
     return num / np.maximum(den, 1e-300)[..., None]
-
-
-def _solid_angles(h: int, w: int) -> np.ndarray:
-    edges = np.cos(np.linspace(0.0, np.pi, h + 1))
-    return np.repeat(((edges[:-1] - edges[1:]) * 2 * np.pi / w)[:, None], w, axis=1)
 
 
 def _igloo_cells(h: int, w: int, rings: int) -> np.ndarray:
@@ -123,7 +121,7 @@ def sky_sources(skies: list[Sky], quality_factor: float = 1.0, count: int = 0) -
     for si, sky in enumerate(skies):
         rad = _work_map(sky)
         h, w = rad.shape[:2]
-        omega = _solid_angles(h, w)
+        omega = latlong_solid_angles(h, w)
         local = latlong_directions(h, w)
         dirs = local @ sky.world_from_sky.T
         lum = rad @ LUMINANCE
@@ -138,13 +136,13 @@ def sky_sources(skies: list[Sky], quality_factor: float = 1.0, count: int = 0) -
         if np.any(bright):
             from scipy import ndimage
 
-            labels, n_groups = ndimage.label(bright)
+            labels, _ = ndimage.label(bright)
             # A group crossing the map's left/right edge is one group.
             for a, b in zip(labels[:, 0], labels[:, -1]):
                 if a and b and a != b:
                     labels[labels == b] = a
             ids = np.unique(labels[labels > 0])
-            g_power = np.array([(lum * omega)[labels == i].sum() for i in ids])
+            g_power = ndimage.sum_labels(lum * omega, labels, ids)
             for i in ids[np.argsort(-g_power)][:MAX_SUNS]:
                 sel = labels == i
                 if (lum * omega)[sel].sum() < SUN_SHARE * total:
@@ -170,7 +168,7 @@ def sky_sources(skies: list[Sky], quality_factor: float = 1.0, count: int = 0) -
         half = cone_half_angle(all_omega)
         is_sun = np.concatenate([np.zeros(int(keep.sum()), bool), np.ones(len(suns), bool)])
         parts.append((-all_dir, all_l * (math.pi * np.sin(half) ** 2)[:, None], half, all_omega, is_sun,
-                      np.full(len(all_omega), si, dtype=np.int64)))
+                      np.full(len(all_omega), si, dtype=np.int64), all_l))
         sun_power = float((sun_omega * (np.array([s[1] for s in suns]).reshape(-1, 3) @ LUMINANCE)).sum()) if suns else 0.0
         out.stats.append({"sky": sky.name, "texture": sky.texture, "sources": int(len(all_omega)),
                           "cells": int(keep.sum()), "rings": int(rings), "refinements": int(level),
@@ -179,6 +177,6 @@ def sky_sources(skies: list[Sky], quality_factor: float = 1.0, count: int = 0) -
                           "cell_solid_angle_sr": float(np.median(c_omega[keep])) if keep.any() else 0.0,
                           "irradiance_open_w_m2": float(math.pi * mean)})
     if parts:
-        out.direction, out.irradiance_w_m2, out.half_angle_rad, out.solid_angle_sr, out.is_sun, out.sky = (
-            np.concatenate([p[i] for p in parts]) for i in range(6))
+        (out.direction, out.irradiance_w_m2, out.half_angle_rad, out.solid_angle_sr, out.is_sun, out.sky,
+         out.radiance_w_m2_sr) = (np.concatenate([p[i] for p in parts]) for i in range(7))
     return out

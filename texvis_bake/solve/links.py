@@ -39,6 +39,8 @@ from .shaft import blocker_candidates
 VIS_DEFERRED, VIS_NONE, VIS_PARTIAL, VIS_FULL = -1, 0, 1, 2
 CORNERS = corner_extrapolation()
 TRI_RESIDUAL = tri_residual()
+
+
 def geometric_terms(h: Hierarchy, recv: np.ndarray, emit: np.ndarray, dirl: Directional,
                     emission):
     """(F, F_dev, F_hi, shape (L,4), curved (L,)) for pairs; F_hi == 0 means no transfer is

@@ -295,20 +295,16 @@ class Refiner:
             st.proven_visible += int(proven.sum())
         vis[full_known] = VIS_FULL
         cast = need_v & ~full_known
+        unknown = np.zeros(len(r), dtype=bool)
         if np.any(cast):
-            vv, vs, ww = visibility(self.h, self.rays, r[cast], e[cast], self.dirl, thr.n_rays,
-                                    self.emission())
-            vs = np.where(vs == VIS_FULL, VIS_PARTIAL, vs).astype(np.int8)
-            v[cast], vis[cast], ew[cast] = vv, vs, ww
-            st.rays_links += int(cast.sum())
+            v[cast], vis[cast], ew[cast], unknown[cast] = self._sampled(r[cast], e[cast], thr.n_rays)
         # No sample of the receiver faces the light (a cluster whose sampled members face away):
         # its visibility is unknown and taken as clear. Under a distant light (a sky cell below
         # the horizon, a low sun) the few members that do face it would receive the whole
         # cluster's share (a table leg beside a floor got 18x its light): there the receiver is
         # opened where it can be. (For surface emitters it is not: the production interiors'
         # links grew 1.4-2.3x for no change in their error.)
-        unknown = (v < 0) & (e < 0)
-        v[v < 0] = 1.0
+        unknown &= e < 0
         st.unknown_visibility += int(unknown.sum())
         cand = Links(r, e, f.astype(np.float32), f_dev.astype(np.float32), f_hi.astype(np.float32),
                      v.astype(np.float32), vis, ew, shape, no_bins, no_w)
@@ -321,11 +317,7 @@ class Refiner:
         unsplittable = ~self.splittable(r) & ~self.splittable(e)
         recheck = cast & ((err <= thr.eps_max) | unsplittable) & ~low
         if np.any(recheck) and thr.n_rays < 16:
-            vv, vs, ww = visibility(self.h, self.rays, r[recheck], e[recheck], self.dirl, 16,
-                                    self.emission())
-            vs = np.where(vs == VIS_FULL, VIS_PARTIAL, vs).astype(np.int8)
-            vv = np.where(vv < 0, 1.0, vv)
-            v[recheck], vis[recheck], ew[recheck] = vv, vs, ww
+            v[recheck], vis[recheck], ew[recheck], _ = self._sampled(r[recheck], e[recheck], 16)
             cand = Links(r, e, f.astype(np.float32), f_dev.astype(np.float32), f_hi.astype(np.float32),
                      v.astype(np.float32), vis, ew, shape, no_bins, no_w)
             st.rays_links += int(recheck.sum())
@@ -336,10 +328,7 @@ class Refiner:
                                                   low, err)
             no_conv |= tried
             if np.any(stop) and thr.n_rays < 16:
-                vv, vs, ww = visibility(self.h, self.rays, r[stop], e[stop], self.dirl, 16,
-                                        self.emission())
-                vs = np.where(vs == VIS_FULL, VIS_PARTIAL, vs).astype(np.int8)
-                vv = np.where(vv < 0, 1.0, vv)
+                vv, vs, ww, _ = self._sampled(r[stop], e[stop], 16)
                 v[stop], vis[stop], ew[stop] = vv, vs, ww
                 cand.v[stop], cand.vis[stop], cand.ew[stop] = vv, vs, ww
                 st.rays_links += int(stop.sum())
@@ -400,6 +389,15 @@ class Refiner:
             kids_r.append(a), kids_e.append(b2), kids_h.append(hh)
             st.split_emitter += int(do_e.sum())
         return accepted, (np.concatenate(kids_r), np.concatenate(kids_e), np.concatenate(kids_h))
+
+    def _sampled(self, r, e, n_rays):
+        """Sampled visibility of pairs: (V, state, emitter sample weights, unknown). Rays that
+        all get through still leave the state partial (only shafts prove visibility); V is
+        taken as 1 where no ray applied (``unknown``: no receiver sample faces the emitter)."""
+        v, vs, ww = visibility(self.h, self.rays, r, e, self.dirl, n_rays, self.emission())
+        unknown = v < 0
+        v[unknown] = 1.0
+        return v, np.where(vs == VIS_FULL, VIS_PARTIAL, vs).astype(np.int8), ww, unknown
 
     def _convolution(self, r, e, f_hi, b, rho, not_proven, low, err):
         """(convolution accepted (L,), smooth-shadow stop (L,)) for the pairs of one batch."""

@@ -147,7 +147,7 @@ def _leaf_form_factors(h, links: Links, dirl: Directional, textures: ConvTexture
         out.append(f[:, 0])
     f_tex = np.zeros(n)
     if textures is not None and len(textures):
-        dark = Directional(dirl.direction, np.zeros_like(dirl.irradiance), dirl.half_angle, dirl.convolution)
+        dark = replace(dirl, irradiance=np.zeros_like(dirl.irradiance))
         f_tex = textures.leaf_irradiance(ones, dark, n)[:, 0]
     leaf = is_leaf & (nd.kind[:n] != CLUSTER)
     return np.where(leaf, out[0], 0.0), np.where(leaf, out[1], 0.0), np.where(leaf, f_tex, 0.0)
