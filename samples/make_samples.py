@@ -18,6 +18,9 @@ window_room.usda   A 4 x 2.7 x 3 m room lit only through a 1.2 x 1.1 m window (a
 window_room_sky.usda  The same room under a textured DomeLight: window_room_sky.exr, a 256 x 128
                    lat-long clear sky (blue zenith, bright horizon, dark ground) with a sun at 30
                    degrees elevation shining through the window onto the floor. Meters.
+foliage.usda       A potted plant of 10 double-sided leaf cards (foliage_leaves.png: RGBA, leaves cut
+                   out by alpha, opacityThreshold 0.5) over a 3 m floor under a 0.15 m RectLight at
+                   2.2 m: shadows of leaves, not of cards. Meters.
 """
 from __future__ import annotations
 
@@ -275,10 +278,75 @@ def window_room_sky(path: Path) -> None:
     window_room(path, texture=f"./{exr.name}")
 
 
+def foliage(path: Path) -> None:
+    import sys
+
+    import OpenImageIO as oiio
+
+    sys.path.insert(0, str(HERE.parent))
+    from texvis_bake.bench.foliage import leaf_texture, plant_cards
+
+    root = "/foliage"
+    stage = _new_stage(path, "A potted plant of alpha-cut-out leaf cards under a RectLight. Meters.", 1.0, root)
+    png = path.with_name("foliage_leaves.png")
+    img = leaf_texture(256)
+    out = oiio.ImageOutput.create(str(png))
+    spec = oiio.ImageSpec(img.shape[1], img.shape[0], 4, oiio.UINT8)
+    spec.attribute("DateTime", "")
+    out.open(str(png), spec)
+    out.write_image(img)
+    out.close()
+    floor_m = _material(stage, root, "floor", (0.55, 0.55, 0.52))
+    pot_m = _material(stage, root, "pot", (0.55, 0.3, 0.2))
+    stem_m = _material(stage, root, "stem", (0.3, 0.25, 0.12))
+    leaves = UsdShade.Material.Define(stage, f"{root}/materials/leaves")
+    sh = UsdShade.Shader.Define(stage, f"{root}/materials/leaves/preview")
+    sh.CreateIdAttr("UsdPreviewSurface")
+    reader = UsdShade.Shader.Define(stage, f"{root}/materials/leaves/st_reader")
+    reader.CreateIdAttr("UsdPrimvarReader_float2")
+    reader.CreateInput("varname", Sdf.ValueTypeNames.Token).Set("st")
+    tex = UsdShade.Shader.Define(stage, f"{root}/materials/leaves/texture")
+    tex.CreateIdAttr("UsdUVTexture")
+    tex.CreateInput("file", Sdf.ValueTypeNames.Asset).Set(f"./{png.name}")
+    tex.CreateInput("sourceColorSpace", Sdf.ValueTypeNames.Token).Set("sRGB")
+    tex.CreateInput("st", Sdf.ValueTypeNames.Float2).ConnectToSource(reader.ConnectableAPI(), "result")
+    tex.CreateOutput("rgb", Sdf.ValueTypeNames.Float3)
+    tex.CreateOutput("a", Sdf.ValueTypeNames.Float)
+    sh.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).ConnectToSource(tex.ConnectableAPI(), "rgb")
+    sh.CreateInput("opacity", Sdf.ValueTypeNames.Float).ConnectToSource(tex.ConnectableAPI(), "a")
+    sh.CreateInput("opacityThreshold", Sdf.ValueTypeNames.Float).Set(0.5)
+    sh.CreateInput("roughness", Sdf.ValueTypeNames.Float).Set(1.0)
+    leaves.CreateSurfaceOutput().ConnectToSource(sh.ConnectableAPI(), "surface")
+    _quad_mesh(stage, f"{root}/floor", [[(-1.5, 0, -1.5), (1.5, 0, -1.5), (1.5, 0, 1.5), (-1.5, 0, 1.5)]], floor_m,
+               inward_to=(0, 1, 0))
+    _oriented_box(stage, f"{root}/pot", (-0.15, 0.0, -0.15), (0.15, 0.35, 0.15), pot_m, drop_bottom=True)
+    _oriented_box(stage, f"{root}/stem", (-0.015, 0.35, -0.015), (0.015, 0.75, 0.015), stem_m)
+    cards = plant_cards(10, base=(0.0, 0.4, 0.0))
+    mesh = UsdGeom.Mesh.Define(stage, f"{root}/leaf_cards")
+    mesh.CreatePointsAttr([Gf.Vec3f(*p) for p in cards.reshape(-1, 3)])
+    mesh.CreateFaceVertexCountsAttr([4] * len(cards))
+    mesh.CreateFaceVertexIndicesAttr(list(range(4 * len(cards))))
+    mesh.CreateSubdivisionSchemeAttr("none")
+    mesh.CreateDoubleSidedAttr(True)
+    st = UsdGeom.PrimvarsAPI(mesh).CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray, UsdGeom.Tokens.faceVarying)
+    st.Set([Gf.Vec2f(*uv) for _ in cards for uv in ((0, 0), (1, 0), (1, 1), (0, 1))])
+    UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim()).Bind(leaves)
+    light = UsdLux.RectLight.Define(stage, f"{root}/light")
+    light.CreateWidthAttr(0.15)
+    light.CreateHeightAttr(0.15)
+    light.CreateIntensityAttr(250.0)
+    xf = UsdGeom.Xformable(light)
+    xf.AddTranslateOp().Set(Gf.Vec3d(-0.5, 2.2, -0.4))
+    xf.AddRotateXOp().Set(-90.0)
+    _camera(stage, f"{root}/camera", 18.0, (24.0, 18.0), (0.05, 100.0), (0.0, 2.6, 2.6), "AddRotateXOp", -42.0)
+    stage.GetRootLayer().Save()
+
+
 if __name__ == "__main__":
     for fn, name in ((cornell, "cornell_box.usda"), (empty_box, "empty_box.usda"),
                      (occluder_floor, "occluder_floor.usda"), (office, "office.usda"),
-                     (window_room, "window_room.usda"), (window_room_sky, "window_room_sky.usda")):
+                     (window_room, "window_room.usda"), (window_room_sky, "window_room_sky.usda"),
+                     (foliage, "foliage.usda")):
         out = HERE / name
         if out.exists():
             out.unlink()

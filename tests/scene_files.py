@@ -271,3 +271,113 @@ def write_textured_room(path: Path, *, with_st1: bool = False, box: bool = True)
     cx.AddRotateXOp().Set(-30.0)
     stage.GetRootLayer().Save()
     return path
+
+
+def write_rgba_png(path: Path, alpha: np.ndarray, rgb=(40, 160, 40)) -> Path:
+    """An 8-bit RGBA PNG of colour ``rgb`` (3 values, or (h,w,3) uint8) with ``alpha`` (h,w) in
+    [0,1] (row 0 the top)."""
+    import OpenImageIO as oiio
+
+    h, w = alpha.shape
+    px = np.zeros((h, w, 4), dtype=np.uint8)
+    px[..., :3] = rgb
+    px[..., 3] = np.round(255 * np.clip(alpha, 0, 1))
+    buf = oiio.ImageBuf(oiio.ImageSpec(w, h, 4, oiio.UINT8))
+    buf.set_pixels(oiio.ROI(0, w, 0, h), px)
+    buf.write(str(path))
+    return path
+
+
+CARD = np.array([[-0.5, 1.0, -0.5], [0.5, 1.0, -0.5], [0.5, 1.0, 0.5], [-0.5, 1.0, 0.5]])
+CARD_ST = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
+
+
+def write_card_usd(path: Path, *, texture: str | None = "card.png", opacity: float = 1.0,
+                   threshold: float = 0.5, card: bool = True, light: bool = False) -> Path:
+    """A 1 m double-sided card 1 m over a 2 m floor: opacity from ``texture``'s alpha (or the
+    constant ``opacity``) with ``opacityThreshold`` = ``threshold``; ``light``: a 0.5 m RectLight
+    2 m over the floor. Y up, meters."""
+    from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdShade
+
+    stage = Usd.Stage.CreateNew(str(path))
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+    UsdGeom.SetStageMetersPerUnit(stage, 1.0)
+    floor = UsdGeom.Mesh.Define(stage, "/World/floor")
+    floor.CreatePointsAttr([Gf.Vec3f(-1, 0, -1), Gf.Vec3f(-1, 0, 1), Gf.Vec3f(1, 0, 1), Gf.Vec3f(1, 0, -1)])
+    floor.CreateFaceVertexCountsAttr([4])
+    floor.CreateFaceVertexIndicesAttr([0, 1, 2, 3])
+    if light:
+        lamp = UsdLux.RectLight.Define(stage, "/World/light")
+        lamp.CreateWidthAttr(0.5)
+        lamp.CreateHeightAttr(0.5)
+        lamp.CreateIntensityAttr(20.0)
+        xf = UsdGeom.Xformable(lamp)
+        xf.AddTranslateOp().Set(Gf.Vec3d(0.0, 2.0, 0.0))
+        xf.AddRotateXOp().Set(-90.0)
+    if not card:
+        stage.GetRootLayer().Save()
+        return path
+    card = UsdGeom.Mesh.Define(stage, "/World/card")
+    card.CreatePointsAttr([Gf.Vec3f(*p) for p in CARD])
+    card.CreateFaceVertexCountsAttr([4])
+    card.CreateFaceVertexIndicesAttr([0, 1, 2, 3])
+    card.CreateDoubleSidedAttr(True)
+    UsdGeom.PrimvarsAPI(card).CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray,
+                                            UsdGeom.Tokens.faceVarying).Set([Gf.Vec2f(*t) for t in CARD_ST])
+    mat = UsdShade.Material.Define(stage, "/World/leaf")
+    sh = UsdShade.Shader.Define(stage, "/World/leaf/surface")
+    sh.CreateIdAttr("UsdPreviewSurface")
+    sh.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(0.2, 0.5, 0.2))
+    if texture:
+        tex = UsdShade.Shader.Define(stage, "/World/leaf/alpha")
+        tex.CreateIdAttr("UsdUVTexture")
+        tex.CreateInput("file", Sdf.ValueTypeNames.Asset).Set(f"./{texture}")
+        tex.CreateOutput("a", Sdf.ValueTypeNames.Float)
+        sh.CreateInput("opacity", Sdf.ValueTypeNames.Float).ConnectToSource(tex.ConnectableAPI(), "a")
+    else:
+        sh.CreateInput("opacity", Sdf.ValueTypeNames.Float).Set(opacity)
+    sh.CreateInput("opacityThreshold", Sdf.ValueTypeNames.Float).Set(threshold)
+    mat.CreateSurfaceOutput().ConnectToSource(sh.ConnectableAPI(), "surface")
+    UsdShade.MaterialBindingAPI.Apply(card.GetPrim()).Bind(mat)
+    stage.GetRootLayer().Save()
+    return path
+
+
+def write_card_gltf(path: Path, texture: str, *, mode: str = "MASK", cutoff: float | None = 0.5) -> Path:
+    """The card of :func:`write_card_usd` alone as glTF (TEXCOORD_0 v down), base colour texture
+    ``texture`` (its alpha), ``alphaMode`` = ``mode``."""
+    pos = CARD.astype(np.float32)
+    uv = (CARD_ST * [1, -1] + [0, 1]).astype(np.float32)
+    idx = np.array([0, 2, 1, 0, 3, 2], dtype=np.uint16)
+    blob = pos.tobytes() + uv.tobytes() + idx.tobytes()
+    mat = {"pbrMetallicRoughness": {"baseColorTexture": {"index": 0}, "metallicFactor": 0.0},
+           "alphaMode": mode, "doubleSided": True}
+    if cutoff is not None:
+        mat["alphaCutoff"] = cutoff
+    gltf = {
+        "asset": {"version": "2.0"}, "scene": 0, "scenes": [{"nodes": [0]}], "nodes": [{"mesh": 0}],
+        "meshes": [{"primitives": [{"attributes": {"POSITION": 0, "TEXCOORD_0": 1}, "indices": 2, "material": 0}]}],
+        "materials": [mat], "textures": [{"source": 0}], "images": [{"uri": texture}],
+        "accessors": [
+            {"bufferView": 0, "componentType": 5126, "count": 4, "type": "VEC3",
+             "min": [-0.5, 1, -0.5], "max": [0.5, 1, 0.5]},
+            {"bufferView": 1, "componentType": 5126, "count": 4, "type": "VEC2"},
+            {"bufferView": 2, "componentType": 5123, "count": 6, "type": "SCALAR"}],
+        "bufferViews": [{"buffer": 0, "byteOffset": 0, "byteLength": 48}, {"buffer": 0, "byteOffset": 48, "byteLength": 32},
+                        {"buffer": 0, "byteOffset": 80, "byteLength": 12}],
+        "buffers": [{"byteLength": len(blob), "uri": "data:application/octet-stream;base64,"
+                     + base64.b64encode(blob).decode()}],
+    }
+    path.write_text(json.dumps(gltf))
+    return path
+
+
+def write_card_obj(path: Path, texture: str | None, *, dissolve: float = 1.0) -> Path:
+    """The card as OBJ with ``map_d texture`` (or only ``d dissolve``)."""
+    mtl = "newmtl leaf\nKd 0.2 0.5 0.2\n" + (f"map_d {texture}\n" if texture else "") + f"d {dissolve}\n"
+    path.with_suffix(".mtl").write_text(mtl)
+    lines = [f"mtllib {path.with_suffix('.mtl').name}", "o card", "usemtl leaf"]
+    lines += [f"v {x} {y} {z}" for x, y, z in CARD] + [f"vt {s} {t}" for s, t in CARD_ST]
+    lines += ["f 1/1 4/4 3/3 2/2"]
+    path.write_text("\n".join(lines) + "\n")
+    return path

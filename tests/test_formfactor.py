@@ -110,9 +110,11 @@ def test_point_polygon_finite_and_bounded(vals):
 def test_polygon_form_factors_random_pairs_reciprocal_and_bounded(offset, w, h):
     """Random pairs of rectangles: F in [0, 1], finite, and A_p F_pq = A_q F_qp."""
     p = rect(0, 1, 0, 0.5, 0.0)
-    q = rect(0, w, 0, h, 0.0, up=False) + np.array([offset[0], offset[1], 0.2 + abs(offset[2])])
-    # Tilt q about x by a random angle (keeps it a planar convex quad).
+    # Tilt q about x by a random angle (keeps it a planar convex quad), lifted so that no part of
+    # it dips through p's plane (the form factor of crossing polygons is not what this tests).
     ang = offset[3] * 0.6
+    lift = 0.5 * h * abs(math.sin(ang))
+    q = rect(0, w, 0, h, 0.0, up=False) + np.array([offset[0], offset[1], 0.2 + abs(offset[2]) + lift])
     rot = np.array([[1, 0, 0], [0, math.cos(ang), -math.sin(ang)], [0, math.sin(ang), math.cos(ang)]])
     c = q.mean(axis=0)
     q = (q - c) @ rot.T + c

@@ -40,7 +40,7 @@ class ReferenceEstimator:
 
     def __init__(self, scene: Scene, rays: RayScene | None = None):
         self.scene = scene
-        self.rays = rays or RayScene(scene.triangle_vertices())
+        self.rays = rays or RayScene.for_scene(scene)
         self.tri_v = scene.triangle_vertices()
         self.tri_n = scene.triangle_normals()
         self.tri_area = scene.triangle_areas()

@@ -79,6 +79,7 @@ def build_report(*, job, scene, prepared, solution, times: dict, output: str) ->
         },
         "effects": _effects(solution),
         "sky": _sky(scene, prepared),
+        "cutouts": _cutouts(scene, prepared),
         "memory": {"peak_rss_mib": peak_memory_mb(),
                    "node_table_mib": prepared.hierarchy.nodes.nbytes() / 2 ** 20,
                    "links_mib": solution.links.nbytes() / 2 ** 20,
@@ -101,6 +102,27 @@ def _sky(scene, prepared) -> dict:
             "power_share_of_suns": share,
             "per_sky": sky.stats,
             "portals": "none: every source is linked to the whole scene (UsdLux.PortalLight is not read)"}
+
+
+def _cutouts(scene, prepared) -> dict:
+    """Alpha cut-out surfaces, translucent ones baked opaque, and what the alpha test did to rays."""
+    counts = np.bincount(scene.tri_material, minlength=len(scene.material_names)) if scene.n_triangles else \
+        np.zeros(len(scene.material_names), dtype=np.int64)
+    surfaces = [{"material": name, "triangles": int(counts[m]), "alpha": c.source, "threshold": c.threshold,
+                 "texture_coverage": c.coverage, "mean_opacity": c.opacity_mean}
+                for m, (name, c) in enumerate(zip(scene.material_names, scene.material_cutout)) if c is not None]
+    out = {"surfaces": surfaces,
+           "translucent_treated_opaque": list(scene.translucent_materials),
+           "rule": "opacity >= threshold is solid, below it the surface is absent (USD opacityThreshold > 0, "
+                   "glTF MASK, OBJ map_d at 0.5); opacity < 1 without a threshold is baked opaque"}
+    if not surfaces:
+        out["why_not"] = "no material has an alpha cut-out"
+        return out
+    rays = prepared.rays
+    out["rays"] = {"cast": rays.rays_cast, "met_a_cutout": rays.cutout_rays,
+                   "let_through_by_alpha": rays.cutout_rays_passed}
+    out["convolution_blockers"] = "drawn from the alpha texture (coverage of present texels)"
+    return out
 
 
 def _effects(solution) -> dict:

@@ -135,6 +135,28 @@ class Texture:
 
 
 @dataclass
+class Cutout:
+    """Where a material's surface is present: an alpha cut-out (UsdPreviewSurface ``opacity`` with
+    ``opacityThreshold`` > 0, glTF ``alphaMode: MASK``, OBJ ``map_d``).
+
+    ``present`` (h,w) bool: texels where opacity >= threshold, row 0 the image's top (v = 1 in the
+    ``st`` convention), column 0 u = 0, repeated outside [0,1] and read at the nearest texel; a
+    constant opacity is a 1 x 1 map. ``threshold`` the cut-off; ``source`` the alpha's file name
+    or ``'constant'``; ``opacity_mean`` the mean opacity before the threshold.
+    """
+
+    present: np.ndarray
+    threshold: float
+    source: str
+    opacity_mean: float = 1.0
+
+    @property
+    def coverage(self) -> float:
+        """Fraction of the texture's area present."""
+        return float(np.mean(self.present)) if self.present.size else 0.0
+
+
+@dataclass
 class Scene:
     """Triangles in world space, meters, with per-triangle object/material ids.
 
@@ -153,6 +175,9 @@ class Scene:
                      convention (origin bottom-left); NaN where a mesh has none
     corner_uv1       (t,3,2) float64 or None  the file's second UV set (USD ``st1``, glTF
                      TEXCOORD_1), same convention; reused for the lightmap on request
+    material_cutout  list[Cutout | None]  per material: its alpha cut-out (read through
+                     ``corner_uv0``); None for an opaque surface
+    translucent_materials list[str]  materials with opacity < 1 and no cut-off: treated opaque
     cameras          list[Camera]
     """
 
@@ -179,11 +204,15 @@ class Scene:
     corner_uv1: np.ndarray | None = None
     cameras: list = field(default_factory=list)
     skies: list = field(default_factory=list)
+    material_cutout: list = field(default_factory=list)
+    translucent_materials: list = field(default_factory=list)
 
     def __post_init__(self):
         m = len(self.material_names)
         if len(self.material_albedo_texture) != m:
             self.material_albedo_texture = [None] * m
+        if len(self.material_cutout) != m:
+            self.material_cutout = [None] * m
         if self.material_albedo_factor is None or len(self.material_albedo_factor) != m:
             self.material_albedo_factor = np.asarray(self.material_reflectance, dtype=np.float64).reshape(-1, 3).copy()
 
@@ -203,6 +232,13 @@ class Scene:
         v = self.triangle_vertices()
         n = np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0])
         return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+
+    def tri_cutout(self) -> np.ndarray:
+        """(t,) bool: triangles whose material is an alpha cut-out."""
+        cut = [m for m, c in enumerate(self.material_cutout) if c is not None]
+        if not cut:
+            return np.zeros(self.n_triangles, dtype=bool)
+        return np.isin(self.tri_material, cut)
 
     def tri_reflectance(self) -> np.ndarray:
         return self.material_reflectance[self.tri_material]
@@ -262,6 +298,8 @@ class SceneBuilder:
         self._material_index: dict[str, int] = {}
         self._albedo_texture: list = []
         self._albedo_factor: list[np.ndarray] = []
+        self._cutout: list = []
+        self.translucent: list[str] = []
         self._uv0: list[np.ndarray | None] = []
         self._uv1: list[np.ndarray | None] = []
         self.cameras: list[Camera] = []
@@ -276,9 +314,11 @@ class SceneBuilder:
         self.notes.append(f"{element}: {message}")
 
     def material(self, name: str, reflectance, exitance=(0.0, 0.0, 0.0), *,
-                 albedo_texture: Texture | None = None, albedo_factor=None) -> int:
+                 albedo_texture: Texture | None = None, albedo_factor=None,
+                 cutout: Cutout | None = None) -> int:
         """Index of material ``name`` (created on first use). ``albedo_texture`` and
-        ``albedo_factor`` (3,) describe a textured diffuse colour whose mean is ``reflectance``."""
+        ``albedo_factor`` (3,) describe a textured diffuse colour whose mean is ``reflectance``;
+        ``cutout`` its alpha cut-out."""
         if name in self._material_index:
             return self._material_index[name]
         rho = np.asarray(reflectance, dtype=np.float64).reshape(3)
@@ -297,7 +337,14 @@ class SceneBuilder:
         self._albedo_texture.append(albedo_texture)
         f = rho if albedo_factor is None or albedo_texture is None else np.asarray(albedo_factor, dtype=np.float64).reshape(3)
         self._albedo_factor.append(np.clip(f, 0.0, None))
+        self._cutout.append(cutout)
         return self._material_index[name]
+
+    def translucent_material(self, name: str, opacity: float) -> None:
+        """Record a material whose opacity < 1 has no cut-off: it is baked as opaque."""
+        if name not in self.translucent:
+            self.translucent.append(name)
+            self.note(name, f"opacity {opacity:.3g} without a cut-off is not simulated (treated as opaque)")
 
     def all_positions(self) -> np.ndarray:
         """(n,3) every vertex added so far (meters)."""
@@ -436,7 +483,8 @@ class SceneBuilder:
             meters_per_unit=self.meters_per_unit, notes=list(self.notes), removed_zero_area=removed,
             material_albedo_texture=list(self._albedo_texture),
             material_albedo_factor=np.asarray(self._albedo_factor).reshape(-1, 3),
-            corner_uv0=uv0, corner_uv1=uv1, cameras=list(self.cameras), skies=list(self.skies))
+            corner_uv0=uv0, corner_uv1=uv1, cameras=list(self.cameras), skies=list(self.skies),
+            material_cutout=list(self._cutout), translucent_materials=list(self.translucent))
 
     def _corner_uvs(self, parts: list) -> np.ndarray | None:
         """(t,3,2) of all meshes (NaN for meshes without), or None when no mesh has any."""

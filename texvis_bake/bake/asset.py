@@ -45,7 +45,8 @@ class LightmappedAsset:
     None: the factor is the albedo), ``exitance_w_m2[m]`` emission. ``irradiance_w_m2`` (h,w,3)
     float32 the lightmap (row 0 at the top); ``radiosity_w_m2`` (h,w,3) float32 the radiosity
     with the mean albedo (unlit viewers; None unless asked for). ``display_white_w_m2`` maps W/m^2 to display
-    values (1.0 = white); ``png_scale_w_m2`` is the irradiance stored as 1.0 in 8-bit images."""
+    values (1.0 = white); ``png_scale_w_m2`` is the irradiance stored as 1.0 in 8-bit images.
+    ``cutout[m]``: the material's alpha cut-out (:class:`~texvis_bake.scene.Cutout`) or None."""
 
     source: str
     meshes: list[AssetMesh]
@@ -61,6 +62,7 @@ class LightmappedAsset:
     up_axis: str = "Y"
     meters_per_unit: float = 1.0
     cameras: list = field(default_factory=list)
+    cutout: list = field(default_factory=list)
 
 
 def _split_vertices(tri_vertex: np.ndarray, uv0: np.ndarray | None, uv1: np.ndarray, side: np.ndarray):
@@ -151,7 +153,8 @@ def build_asset(solution, lm: Lightmap, png_scale_w_m2: float, *, with_radiosity
         albedo_texture=list(scene.material_albedo_texture), exitance_w_m2=scene.material_exitance.copy(),
         irradiance_w_m2=lm.irradiance_w_m2, radiosity_w_m2=radiosity_image(scene, lm) if with_radiosity else None,
         display_white_w_m2=float(solution.params.display_white_w_m2), png_scale_w_m2=float(png_scale_w_m2),
-        up_axis=scene.up_axis, meters_per_unit=scene.meters_per_unit, cameras=list(scene.cameras))
+        up_axis=scene.up_axis, meters_per_unit=scene.meters_per_unit, cameras=list(scene.cameras),
+        cutout=list(scene.material_cutout))
 
 
 def texture_file_names(asset) -> list[str | None]:

@@ -2,7 +2,8 @@
 
 The input scene is converted for Mitsuba as the solver sees it — every material a ``diffuse`` BSDF
 of its mean reflectance (``twosided`` where the surface is double-sided), every emitting
-triangle an ``area`` emitter of radiance M / pi, directional lights as ``directional`` emitters
+triangle an ``area`` emitter of radiance M / pi, an alpha cut-out a ``mask`` BSDF of its
+``present`` map (nearest texel, as the bake reads it), directional lights as ``directional`` emitters
 of their irradiance, a DomeLight as a ``constant`` or ``envmap`` emitter — and rendered with
 the ``path`` integrator from the same camera as the preview. Mitsuba's radiance L is compared
 in display units, pi L / display white, with the preview's linear values (``albedo x lightmap +
@@ -118,17 +119,31 @@ def mitsuba_scene(scene, view, size: tuple[int, int], spp: int, max_depth: int =
     for i, (m, double) in enumerate(np.unique(key, axis=0)):
         sel = (scene.tri_material == m) & (scene.tri_double_sided == bool(double))
         tris = scene.triangles[sel]
-        used, inv = np.unique(tris, return_inverse=True)
+        cut = scene.material_cutout[m] if scene.material_cutout else None
+        if cut is not None:
+            # Corners unshared so each carries its texture coordinates (Mitsuba's v runs down).
+            used, inv = tris.reshape(-1), np.arange(3 * len(tris))
+            uv = (np.full((len(tris), 3, 2), 0.5) if scene.corner_uv0 is None
+                  else np.nan_to_num(scene.corner_uv0[sel], nan=0.5)).reshape(-1, 2)
+        else:
+            used, inv = np.unique(tris, return_inverse=True)
         props = mi.Properties()
         bsdf = {"type": "diffuse", "reflectance": {"type": "rgb", "value": [float(x) for x in rho[m]]}}
-        props["bsdf"] = mi.load_dict({"type": "twosided", "bsdf": bsdf} if double else bsdf)
+        bsdf = {"type": "twosided", "bsdf": bsdf} if double else bsdf
+        if cut is not None:
+            bsdf = {"type": "mask", "bsdf": bsdf, "opacity": {
+                "type": "bitmap", "raw": True, "filter_type": "nearest", "wrap_mode": "repeat",
+                "bitmap": mi.Bitmap(np.ascontiguousarray(cut.present, dtype=np.float32)[..., None])}}
+        props["bsdf"] = mi.load_dict(bsdf)
         if np.any(exitance[m] > 0):
             props["emitter"] = mi.load_dict({"type": "area", "radiance": {
                 "type": "rgb", "value": [float(x) for x in exitance[m] / math.pi]}})
-        mesh = mi.Mesh(f"group{i}", len(used), len(tris), props)
+        mesh = mi.Mesh(f"group{i}", len(used), len(tris), props, has_vertex_texcoords=cut is not None)
         params = mi.traverse(mesh)
         params["vertex_positions"] = pos_all[used].astype(np.float32).ravel().tolist()
         params["faces"] = inv.reshape(-1).astype(np.uint32).tolist()
+        if cut is not None:
+            params["vertex_texcoords"] = (uv * [1.0, -1.0] + [0.0, 1.0]).astype(np.float32).ravel().tolist()
         params.update()
         objs[f"group{i}"] = mesh
     dl = scene.directional
@@ -152,7 +167,10 @@ def mitsuba_scene(scene, view, size: tuple[int, int], spp: int, max_depth: int =
                                                          up=[float(x) for x in up]),
               "film": {"type": "hdrfilm", "width": int(w), "height": int(h), "rfilter": {"type": "box"}},
               "sampler": {"type": "independent", "sample_count": int(spp)}}
-    path = {"type": "path", "max_depth": max_depth, "rr_depth": 8}
+    # The path integrator's shadow rays stop at a mask BSDF's cut-away texels; volpath's shadow
+    # rays pass through null-scattering surfaces, so cut-outs get light by next-event estimation.
+    cutouts = any(c is not None for c in (scene.material_cutout or []))
+    path = {"type": "volpath" if cutouts else "path", "max_depth": max_depth, "rr_depth": 8}
     integrator = _culling_integrator(mi, mi.load_dict(path)) if cull_backs else path
     return mi.load_dict({"type": "scene", "integrator": integrator, "sensor": sensor, **objs})
 

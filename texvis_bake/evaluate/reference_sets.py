@@ -3,14 +3,14 @@
 Points are spread by area over the surfaces that reflect light (emitters excluded) and can be
 seen: a point sealed off by the geometry around it (the floor under a box, a ceiling behind a
 light mounted flush) is dropped — nothing renders it, and its value would only measure how a
-method treats hidden surface. Sealed: at least 95 % of 64 cosine-distributed rays hit, within
-0.5 % of the scene diagonal or on the back of a single-sided surface (the inside of a closed
-object). Each point
-also gets the fraction of its direct light that is blocked (256 rays towards random points of
-the emitters, cosine-weighted); points with 5-95 % blocked are the *penumbra*: where the
-reference's gradient is high and where methods of visibility differ. Cached under
-``$XDG_CACHE_HOME/texvis-bake/references/`` by a hash of the scene's geometry, materials and
-lights and of the sampling parameters.
+method treats hidden surface (so is a point on the cut-away texels of an alpha cut-out).
+Sealed: at least 95 % of 64 cosine-distributed rays hit, within 0.5 % of the scene diagonal or
+on the back of a single-sided surface (the inside of a closed object). Each point also gets the
+fraction of its direct light that is blocked (256 rays towards random points of the emitters,
+cosine-weighted); points with 5-95 % blocked are the *penumbra*: where the reference's gradient
+is high and where methods of visibility differ. Cached under
+``$XDG_CACHE_HOME/texvis-bake/references/`` by a hash of the scene's geometry, materials, cut-outs
+and lights and of the sampling parameters.
 """
 from __future__ import annotations
 
@@ -55,6 +55,12 @@ def scene_hash(scene) -> str:
     for sky in scene.skies:        # (scenes without a sky keep their hash, and their cached sets)
         h.update(np.ascontiguousarray(sky.radiance_w_m2_sr).tobytes())
         h.update(np.ascontiguousarray(sky.world_from_sky).tobytes())
+    for m, cut in enumerate(getattr(scene, "material_cutout", None) or []):    # (likewise cut-outs)
+        if cut is not None:
+            h.update(f"cutout{m}:{cut.present.shape}".encode())
+            h.update(np.packbits(cut.present).tobytes())
+    if scene.corner_uv0 is not None and any(c is not None for c in getattr(scene, "material_cutout", None) or []):
+        h.update(np.ascontiguousarray(scene.corner_uv0[scene.tri_cutout()]).tobytes())
     return h.hexdigest()[:32]
 
 
@@ -130,6 +136,8 @@ def reference_set(scene, rays, points: int = 4000, samples: int = 1024, seed: in
     # Draw extra points, drop the sealed ones, keep ``points`` of the rest.
     tri, bary = sample_surface_points(scene, int(points * 1.5) + 16, seed=seed, tri_mask=receivers)
     keep = ~sealed(scene, rays, tri, bary)
+    if getattr(rays, "alpha", None) is not None:      # no surface there: a cut-out's cut-away texels
+        keep &= rays.alpha.present(tri, bary[:, 1], bary[:, 2])
     tri, bary = tri[keep][:points], bary[keep][:points]
     est = ReferenceEstimator(scene, rays).radiosity(tri, bary, samples=samples, seed=seed + 1)
     frac = blocked_fraction(scene, rays, tri, bary, seed=seed + 2)

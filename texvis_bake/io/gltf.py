@@ -22,7 +22,7 @@ from ..config import LoadOptions
 from ..errors import ReadError
 from ..scene import Scene, SceneBuilder
 from . import MALFORMED, describe_exception, light_shapes, register
-from .textures import texture_mean_rgb
+from .textures import cutout_constant, cutout_from_texture, texture_mean_rgb, texture_mean_rgb_where
 
 _COMPONENT = {5120: np.int8, 5121: np.uint8, 5122: np.int16, 5123: np.uint16, 5125: np.uint32,
               5126: np.float32}
@@ -194,7 +194,13 @@ class _GltfReader:
             if pbr.baseColorTexture is not None:
                 if (pbr.baseColorTexture.texCoord or 0) == 0:
                     texture, factor = self._texture(pbr.baseColorTexture, name), base.copy()
-                base = base * self._texture_mean(pbr.baseColorTexture, name, "sRGB")
+                cut = self._cutout(m, pbr, name)
+                if cut is not None and cut.present.size > 1:   # the colour of the solid texels only
+                    base = base * texture_mean_rgb_where(self._image_file(pbr.baseColorTexture.index, name),
+                                                         cut.present, scene_file=self.path, element=name,
+                                                         colorspace="sRGB")
+                else:
+                    base = base * self._texture_mean(pbr.baseColorTexture, name, "sRGB")
             metallic = 1.0 if pbr.metallicFactor is None else float(pbr.metallicFactor)
             if pbr.metallicRoughnessTexture is not None and metallic > 0:
                 metallic *= float(self._texture_mean(pbr.metallicRoughnessTexture, name, "raw")[2])
@@ -214,13 +220,35 @@ class _GltfReader:
                 exitance = np.asarray(kept, dtype=np.float64).reshape(3)
             except (TypeError, ValueError):
                 raise ReadError(self.path, "extras texvis:exitance_W_m2 is not 3 numbers", name) from None
-        if m.alphaMode == "BLEND" or (pbr and pbr.baseColorFactor and pbr.baseColorFactor[3] < 1):
-            self.builder.note(name, "transparency is not simulated (treated as opaque)")
+        cutout = self._cutout(m, pbr, name)
         keep = 1.0 - min(max(metallic, 0.0), 1.0)
-        mid = self.builder.material(name, rho, exitance,
+        mid = self.builder.material(name, rho, exitance, cutout=cutout,
                                     albedo_texture=texture, albedo_factor=None if factor is None else factor * keep)
         self._materials[index] = mid
         return mid
+
+    def _cutout(self, m, pbr, name: str):
+        """alphaMode MASK: present where baseColorFactor.a x baseColorTexture.a >= alphaCutoff
+        (default 0.5); BLEND (or a factor alpha < 1 under OPAQUE, which glTF ignores) is
+        translucency, recorded and treated as opaque."""
+        alpha = 1.0
+        if pbr is not None and pbr.baseColorFactor is not None and len(pbr.baseColorFactor) > 3:
+            alpha = float(pbr.baseColorFactor[3])
+        mode = m.alphaMode or "OPAQUE"
+        if mode == "BLEND":
+            self.builder.translucent_material(name, alpha)
+            return None
+        if mode != "MASK":
+            return None
+        cutoff = 0.5 if m.alphaCutoff is None else float(m.alphaCutoff)
+        info = pbr.baseColorTexture if pbr is not None else None
+        if info is None:
+            return cutout_constant(alpha, cutoff) if alpha < cutoff else None
+        if (info.texCoord or 0) != 0:
+            self.builder.note(name, "alpha mask on TEXCOORD_1 is not read (the surface is baked opaque)")
+            return None
+        return cutout_from_texture(self._image_file(info.index, name), "a", cutoff, scene_file=self.path,
+                                   element=name, factor=alpha)
 
     # ---------------------------------------------------------------- nodes
     def _local(self, node) -> np.ndarray:

@@ -9,10 +9,13 @@ the 8-bit sRGB PNG lightmap and ``s = png_scale / displayWhite``, so a viewer dr
 ``baseColor x lightmap x intensity`` shows the radiosity in display units (1.0 = display white).
 Emission is display-referred too: ``emissiveFactor`` x ``KHR_materials_emissive_strength`` =
 M / displayWhite; the exitance M in W/m^2 is kept in the material's ``extras``
-(``texvis:exitance_W_m2``), which the glTF reader prefers.
+(``texvis:exitance_W_m2``), which the glTF reader prefers. An alpha cut-out is ``alphaMode: MASK``
+at 0.5 with the mask in the base colour texture's alpha (the colour texture, or white under the
+factor, re-encoded as RGBA).
 
 ``unlit=True``: ``KHR_materials_unlit`` materials whose base colour texture (TEXCOORD_1) is the
-radiosity itself (sRGB of B / displayWhite), for viewers without lightmap support.
+radiosity itself (sRGB of B / displayWhite), for viewers without lightmap support (cut-outs are
+not kept there: the base colour texture reads TEXCOORD_1).
 
 In a ``.glb`` every image is embedded; a ``.gltf`` references ``<stem>.bin``, the lightmap PNG and
 ``<stem>_textures/`` beside it.
@@ -28,7 +31,7 @@ from ..bake.asset import texture_file_names
 from ..outputs import atomic_path, place_file
 from ..scene import y_up_rotation
 from . import register
-from .images import png_bytes
+from .images import cutout_rgba, encoded_png_bytes, png_bytes
 
 class _Buffer:
     """One binary buffer built view by view (4-byte aligned)."""
@@ -140,7 +143,22 @@ def write_gltf(path: Path, asset, *, lightmap_png: Path, overwrite: bool = False
             mat.extensions = {"KHR_materials_unlit": {}}
         else:
             tn = tex_names[m]
-            if tn is not None:
+            cut = asset.cutout[m] if asset.cutout else None
+            if cut is not None:
+                # glTF reads a cut-out from the base colour's alpha: the colour texture (or white
+                # under the factor) with the mask as alpha, alphaMode MASK at 0.5.
+                key = f"cutout{m}"
+                if key not in tex_index:
+                    tex = asset.albedo_texture[m] if tn is not None else None
+                    rgba = cutout_rgba(cut.present, None if tex is None else tex.data, tn or "image.png")
+                    stem = (tn.rsplit(".", 1)[0] if tn else "material") + f"_{m}_cutout.png"
+                    tex_index[key] = image(encoded_png_bytes(rgba), f"{path.stem}_textures/{stem}")
+                    gltf.textures[tex_index[key]].sampler = 1
+                pbr.baseColorTexture = pygltflib.TextureInfo(index=tex_index[key], texCoord=0)
+                factor = asset.albedo_factor[m] if tn is not None else asset.albedo[m]
+                pbr.baseColorFactor = [*map(float, np.clip(factor, 0, 1)), 1.0]
+                mat.alphaMode, mat.alphaCutoff = "MASK", 0.5
+            elif tn is not None:
                 if tn not in tex_index:
                     tex_index[tn] = image(asset.albedo_texture[m].data, f"{path.stem}_textures/{tn}")
                     gltf.textures[tex_index[tn]].sampler = 1

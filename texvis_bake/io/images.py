@@ -72,3 +72,42 @@ def png_bytes(linear: np.ndarray, scale: float) -> bytes:
         f = Path(d) / "image.png"
         write_png(f, linear, scale)
         return f.read_bytes()
+
+
+def encoded_png_bytes(pixels: np.ndarray) -> bytes:
+    """PNG bytes of already encoded 8-bit ``pixels`` (h,w,c) uint8, c = 1..4 (row 0 at the top)."""
+    import tempfile
+
+    import OpenImageIO as oiio
+
+    px = np.asarray(pixels, dtype=np.uint8)
+    px = px[..., None] if px.ndim == 2 else px
+    with tempfile.TemporaryDirectory(prefix="texvis-png-") as d:
+        f = Path(d) / "image.png"
+        _write(f, px, oiio.UINT8, {}, False)
+        return f.read_bytes()
+
+
+def cutout_rgba(present: np.ndarray, texture_data: bytes | None = None, texture_name: str = "image.png") -> np.ndarray:
+    """(h,w,4) uint8: an image's colour (8-bit as stored; white without one) with alpha 255
+    where ``present`` (hp,wp) bool (nearest texel, resampled to the image's size), else 0."""
+    import tempfile
+
+    if texture_data is not None:
+        with tempfile.TemporaryDirectory(prefix="texvis-png-") as d:
+            f = Path(d) / (Path(texture_name).name or "image.png")
+            f.write_bytes(texture_data)
+            img = read_image(f)
+        if img.shape[2] == 1:
+            img = np.repeat(img, 3, axis=2)
+        img = img[..., :3]
+        if texture_name.lower().endswith((".exr", ".hdr")):      # linear: to the 8-bit sRGB glTF wants
+            img = linear_to_srgb(img)
+        rgb = np.round(255.0 * np.clip(img, 0.0, 1.0)).astype(np.uint8)
+    else:
+        rgb = np.full(present.shape + (3,), 255, dtype=np.uint8)
+    h, w = rgb.shape[:2]
+    rows = np.minimum((np.arange(h) + 0.5) * present.shape[0] / h, present.shape[0] - 1).astype(int)
+    cols = np.minimum((np.arange(w) + 0.5) * present.shape[1] / w, present.shape[1] - 1).astype(int)
+    alpha = np.where(present[rows][:, cols], 255, 0).astype(np.uint8)
+    return np.concatenate([rgb, alpha[..., None]], axis=-1)

@@ -2,7 +2,8 @@
 
 Objects are split at ``o`` and ``g`` statements; ``usemtl`` picks the material of following faces.
 MTL: ``Kd`` (diffuse reflectance, times the mean of ``map_Kd`` when present), ``Ke`` (emitted
-radiance; exitance = pi * Ke). OBJ has no units: meters unless ``LoadOptions.meters_per_unit``.
+radiance; exitance = pi * Ke), ``map_d`` (an alpha cut-out at 0.5; ``d`` < 1 alone is translucency,
+baked opaque). OBJ has no units: meters unless ``LoadOptions.meters_per_unit``.
 Surfaces are single-sided (front = counter-clockwise) unless ``double_sided='always'``.
 """
 from __future__ import annotations
@@ -18,7 +19,9 @@ from ..errors import ReadError
 from ..scene import Scene, SceneBuilder, Texture
 from . import register
 from .polygons import fan_triangulate
-from .textures import texture_mean_rgb
+from .textures import cutout_from_texture, texture_channel, texture_mean_rgb, texture_mean_rgb_where
+
+MAP_D_CUTOFF = 0.5     # map_d has no threshold of its own; renderers cut at half
 
 
 def _floats(parts: list[str], n: int, path: Path, lineno: int) -> list[float]:
@@ -32,7 +35,8 @@ def _floats(parts: list[str], n: int, path: Path, lineno: int) -> list[float]:
 
 
 def read_mtl(path: Path, obj_path: Path) -> dict[str, dict]:
-    """Materials of an MTL file: name -> {'Kd': (3,), 'Ke': (3,), 'map_Kd': path or None}."""
+    """Materials of an MTL file: name -> {'Kd': (3,), 'Ke': (3,), 'map_Kd': path or None,
+    'd': dissolve (1 opaque), 'map_d': path or None}."""
     if not path.is_file():
         raise ReadError(obj_path, f"material library not found: {path}", "mtllib")
     mats: dict[str, dict] = {}
@@ -48,7 +52,7 @@ def read_mtl(path: Path, obj_path: Path) -> dict[str, dict]:
         key, *rest = line.split()
         if key == "newmtl":
             cur = mats.setdefault(" ".join(rest), {"Kd": np.array([0.8, 0.8, 0.8]),
-                                                    "Ke": np.zeros(3), "map_Kd": None})
+                                                    "Ke": np.zeros(3), "map_Kd": None, "d": 1.0, "map_d": None})
         elif cur is None:
             continue
         elif key in ("Kd", "Ke"):
@@ -57,9 +61,11 @@ def read_mtl(path: Path, obj_path: Path) -> dict[str, dict]:
             cur[key] = np.array(vals, dtype=np.float64)
             if not np.all(np.isfinite(cur[key])):
                 raise ReadError(path, f"non-finite {key}", f"line {lineno}")
-        elif key == "map_Kd" and rest:
+        elif key in ("map_Kd", "map_d") and rest:
             # Options (-s, -o, ...) precede the file name; the name is the last token.
-            cur["map_Kd"] = (path.parent / shlex.split(line)[-1]).resolve()
+            cur[key] = (path.parent / shlex.split(line)[-1]).resolve()
+        elif key == "d" and rest:
+            cur["d"] = _floats(rest, 1, path, lineno)[0]
     return mats
 
 
@@ -161,11 +167,21 @@ def read_obj(path: Path, options: LoadOptions) -> Scene:
             return b.material(name or "<default>", np.full(3, options.default_reflectance))
         rho = m["Kd"]
         texture = None
+        cutout = None
+        if m["map_d"] is not None:
+            # map_d: a cut-out at 0.5 (its alpha channel, else its first), as renderers read it.
+            channel = "a" if texture_channel(m["map_d"], "a", scene_file=path, element=f"material {name}").min() < 1 else "r"
+            cutout = cutout_from_texture(m["map_d"], channel, MAP_D_CUTOFF, scene_file=path,
+                                         element=f"material {name}", factor=float(m["d"]))
+        elif m["d"] < 1:
+            b.translucent_material(name, float(m["d"]))
         if m["map_Kd"] is not None:
-            rho = rho * texture_mean_rgb(m["map_Kd"], scene_file=path, element=f"material {name}")
+            rho = rho * (texture_mean_rgb_where(m["map_Kd"], cutout.present, scene_file=path, element=f"material {name}")
+                         if cutout is not None else
+                         texture_mean_rgb(m["map_Kd"], scene_file=path, element=f"material {name}"))
             texture = Texture(m["map_Kd"].name, m["map_Kd"].read_bytes(), "sRGB")
         return b.material(name, rho, radiometry.exitance_from_radiance(m["Ke"]), albedo_texture=texture,
-                          albedo_factor=m["Kd"])
+                          albedo_factor=m["Kd"], cutout=cutout)
 
     double = options.double_sided == "always"
     uv_table = np.asarray(texcoords, dtype=np.float64).reshape(-1, 2)

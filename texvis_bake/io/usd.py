@@ -3,7 +3,8 @@
 Read: UsdGeom.Mesh (and the implicit gprims Cube/Sphere/Cylinder/Cone/Capsule/Plane, tessellated)
 with world transforms, native instancing (instance proxies) and PointInstancers, GeomSubset
 material bindings, ``metersPerUnit`` and ``upAxis``; UsdPreviewSurface diffuseColor/emissiveColor
-(constant, or a UsdUVTexture whose mean is used), metallic; UsdLux Rect/Disk/Sphere/Cylinder/
+(constant, or a UsdUVTexture whose mean is used), metallic, alpha cut-outs (``opacity`` constant or
+a UsdUVTexture channel, with ``opacityThreshold`` > 0: a :class:`~texvis_bake.scene.Cutout`); UsdLux Rect/Disk/Sphere/Cylinder/
 Distant lights, MeshLightAPI and DomeLight (constant or a lat-long texture: a
 :class:`~texvis_bake.scene.Sky`), with the radiometry of :mod:`texvis_bake.radiometry`. Lights the
 solver cannot honour (shaping cones, IES, dome maps not in lat-long) are refused by prim path unless
@@ -23,7 +24,8 @@ from ..scene import Scene, SceneBuilder
 from . import MALFORMED, describe_exception, light_shapes, register
 from .polygons import fan_triangulate
 from .images import read_image
-from .textures import srgb_to_linear, texture_mean_rgb
+from .textures import (cutout_constant, cutout_from_texture, srgb_to_linear, texture_channel, texture_mean_rgb,
+                       texture_mean_rgb_where)
 
 PREVIEW_DIFFUSE_DEFAULT = (0.18, 0.18, 0.18)  # UsdPreviewSurface spec fallback
 
@@ -361,9 +363,9 @@ class _UsdReader:
         key = str(mprim.GetPath())
         if key not in self._materials:
             self._materials[key] = self._preview_surface(mprim, gprim)
-        rho, radiance, texture, factor = self._materials[key]
+        rho, radiance, texture, factor, cutout = self._materials[key]
         return self.builder.material(key, rho, radiometry.exitance_from_radiance(radiance),
-                                     albedo_texture=texture, albedo_factor=factor)
+                                     albedo_texture=texture, albedo_factor=factor, cutout=cutout)
 
     def _display_color(self, gprim):
         pv = self.UsdGeom.PrimvarsAPI(gprim).GetPrimvar("displayColor")
@@ -386,22 +388,64 @@ class _UsdReader:
             rho = self._display_color(gprim)
             self.builder.note(name, "no UsdPreviewSurface; diffuse reflectance taken from "
                               + ("displayColor" if rho is not None else "the default"))
-            return (rho if rho is not None else np.full(3, self.options.default_reflectance)), np.zeros(3), None, None
-        diffuse = self._input_rgb(shader, "diffuseColor", PREVIEW_DIFFUSE_DEFAULT, name)
+            return (rho if rho is not None else np.full(3, self.options.default_reflectance)), np.zeros(3), None, None, None
+        cutout = self._cutout(shader, name)
+        # A cut-out's colour is the mean over its solid texels (what is under alpha 0 reflects nothing).
+        diffuse = self._input_rgb(shader, "diffuseColor", PREVIEW_DIFFUSE_DEFAULT, name,
+                                  present=None if cutout is None else cutout.present)
         emissive = self._input_rgb(shader, "emissiveColor", (0.0, 0.0, 0.0), name)
         use_specular = bool(self._input_scalar(shader, "useSpecularWorkflow", 0, name))
         metallic = 0.0 if use_specular else float(self._input_scalar(shader, "metallic", 0.0, name))
         if metallic > 0:
             self.builder.note(name, f"metallic {metallic:g}: diffuse reflectance scaled by {1 - metallic:g}")
-        opacity = float(self._input_scalar(shader, "opacity", 1.0, name))
-        if opacity < 1:
-            self.builder.note(name, f"opacity {opacity:g} is not simulated (treated as opaque)")
         if np.any(diffuse > 1):
             self.builder.note(name, "diffuseColor above 1 clamped (energy conservation)")
         keep = 1 - min(max(metallic, 0), 1)
         texture, factor = self._albedo_texture(shader, name)
         return (np.clip(diffuse * keep, 0, 1), np.maximum(emissive, 0), texture,
-                None if factor is None else factor * keep)
+                None if factor is None else factor * keep, cutout)
+
+    def _cutout(self, shader, element: str):
+        """The material's :class:`Cutout` (opacity below ``opacityThreshold`` > 0 is cut away:
+        a constant or a UsdUVTexture channel x scale + bias), or None. Opacity < 1 without a
+        threshold is translucency: recorded and treated as opaque."""
+        thr_in = shader.GetInput("opacityThreshold")
+        threshold = float(thr_in.Get(self.time)) if thr_in and thr_in.Get(self.time) is not None else 0.0
+        inp = shader.GetInput("opacity")
+        if not inp:
+            return None
+        tex = None
+        if inp.HasConnectedSource():
+            src, out_name, _ = inp.GetConnectedSource()
+            tex = self.UsdShade.Shader(src.GetPrim())
+            out_name = str(out_name)
+            if not tex or tex.GetIdAttr().Get() != "UsdUVTexture" or out_name not in ("r", "g", "b", "a"):
+                tex = None
+        if tex is not None:
+            asset = tex.GetInput("file").Get(self.time) if tex.GetInput("file") else None
+            if asset is None or not asset.path:
+                tex = None
+        if tex is None:
+            opacity = float(self._input_scalar(shader, "opacity", 1.0, element))
+            if threshold > 0:
+                return cutout_constant(opacity, threshold) if opacity < threshold else None
+            if opacity < 1:
+                self.builder.translucent_material(element, opacity)
+            return None
+        channel = {"r": 0, "g": 1, "b": 2, "a": 3}[out_name]
+
+        def component(input_name: str, default: float) -> float:
+            v = tex.GetInput(input_name)
+            v = v.Get(self.time) if v else None
+            return default if v is None else float(np.asarray(v, dtype=np.float64).reshape(-1)[channel])
+
+        path = self._local_file(asset)
+        if threshold <= 0:
+            self.builder.translucent_material(element, float(np.mean(texture_channel(
+                path, out_name, scene_file=self.path, element=element))))
+            return None
+        return cutout_from_texture(path, out_name, threshold, scene_file=self.path, element=element,
+                                   scale=component("scale", 1.0), bias=component("bias", 0.0))
 
     def _albedo_texture(self, shader, element: str):
         """(Texture, factor (3,)) of a diffuseColor fed by a UsdUVTexture's rgb, else (None, None)."""
@@ -429,7 +473,7 @@ class _UsdReader:
         cs = str(cs.Get()) if cs and cs.Get() else "auto"
         return Texture(resolved.name, data, cs if cs in ("sRGB", "raw") else "auto"), factor
 
-    def _texture_mean(self, tex_shader, output_name: str, element: str) -> np.ndarray | None:
+    def _texture_mean(self, tex_shader, output_name: str, element: str, present=None) -> np.ndarray | None:
         UsdShade = self.UsdShade
         if tex_shader.GetIdAttr().Get() != "UsdUVTexture":
             return None
@@ -440,8 +484,11 @@ class _UsdReader:
         resolved = self._local_file(asset)
         cs = tex_shader.GetInput("sourceColorSpace")
         cs = str(cs.Get()) if cs and cs.Get() else "auto"
-        mean = texture_mean_rgb(resolved, scene_file=self.path, element=element,
-                                colorspace="raw" if cs == "raw" else ("sRGB" if cs == "sRGB" else "auto"))
+        space = "raw" if cs == "raw" else ("sRGB" if cs == "sRGB" else "auto")
+        if present is not None:
+            mean = texture_mean_rgb_where(resolved, present, scene_file=self.path, element=element, colorspace=space)
+        else:
+            mean = texture_mean_rgb(resolved, scene_file=self.path, element=element, colorspace=space)
         scale = tex_shader.GetInput("scale")
         bias = tex_shader.GetInput("bias")
         sc = np.asarray(scale.Get(), dtype=np.float64)[:3] if scale and scale.Get() is not None else 1.0
@@ -453,7 +500,7 @@ class _UsdReader:
         del UsdShade
         return value
 
-    def _connected_value(self, shader, input_name: str, element: str):
+    def _connected_value(self, shader, input_name: str, element: str, present=None):
         UsdShade = self.UsdShade
         inp = shader.GetInput(input_name)
         if not inp:
@@ -462,7 +509,7 @@ class _UsdReader:
             src, out_name, _ = inp.GetConnectedSource()
             src_shader = UsdShade.Shader(src.GetPrim())
             if src_shader:
-                tex = self._texture_mean(src_shader, str(out_name), element)
+                tex = self._texture_mean(src_shader, str(out_name), element, present)
                 if tex is not None:
                     return tex, True
                 fb = src_shader.GetInput("fallback")
@@ -472,8 +519,8 @@ class _UsdReader:
                               "evaluate; its authored value or default is used")
         return inp.Get(self.time), False
 
-    def _input_rgb(self, shader, name: str, default, element: str) -> np.ndarray:
-        v, _ = self._connected_value(shader, name, element)
+    def _input_rgb(self, shader, name: str, default, element: str, present=None) -> np.ndarray:
+        v, _ = self._connected_value(shader, name, element, present)
         if v is None:
             return np.asarray(default, dtype=np.float64)
         arr = np.asarray(v, dtype=np.float64).reshape(-1)

@@ -32,6 +32,7 @@ from ..bake.asset import texture_file_names
 from ..errors import WriteError
 from ..outputs import atomic_path, place_file
 from . import register
+from .images import encoded_png_bytes
 
 
 class _PrimPaths:
@@ -151,7 +152,32 @@ def _texture_shader(stage, mat_path: str, name: str, file: str, varname: str, co
     return tex
 
 
-def _materials(stage, asset, lightmap_file: str, texture_files: list[str | None]):
+def _cutout_input(stage, mat_path: str, surf, cutout, file: str | None) -> None:
+    """opacity (the cut-out's mask texture, or 0 for a surface cut away everywhere) and
+    opacityThreshold 0.5 on a UsdPreviewSurface."""
+    from pxr import Sdf
+
+    if file is None:
+        surf.CreateInput("opacity", Sdf.ValueTypeNames.Float).Set(0.0)
+    else:
+        tex = _texture_shader(stage, mat_path, "CutoutTexture", file, "st", "raw")
+        tex.CreateOutput("r", Sdf.ValueTypeNames.Float)
+        surf.CreateInput("opacity", Sdf.ValueTypeNames.Float).ConnectToSource(tex.ConnectableAPI(), "r")
+    surf.CreateInput("opacityThreshold", Sdf.ValueTypeNames.Float).Set(0.5)
+
+
+def cutout_file_names(asset) -> list[str | None]:
+    """A file name per cut-out mask texture (None: no cut-out, or a constant one)."""
+    out = []
+    for name, c in zip(asset.material_names, asset.cutout or [None] * len(asset.material_names)):
+        leaf = name.split("@")[0].rstrip("/").rsplit("/", 1)[-1] or "material"
+        keep = "".join(ch if ch.isalnum() or ch in "-_" else "_" for ch in leaf)
+        out.append(None if c is None or c.present.size == 1 else f"{keep}_{len(out)}_cutout.png")
+    return out
+
+
+def _materials(stage, asset, lightmap_file: str, texture_files: list[str | None],
+               cutout_files: list[str | None] | None = None):
     """Per material (full, lightmapped) UsdShade.Material pairs."""
     from pxr import Gf, Sdf, UsdShade
 
@@ -175,6 +201,9 @@ def _materials(stage, asset, lightmap_file: str, texture_files: list[str | None]
         radiance = radiometry.radiance_from_exitance(asset.exitance_w_m2[m])   # reads back as the same M
         surf.CreateInput("emissiveColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(*map(float, radiance)))
         surf.CreateInput("roughness", Sdf.ValueTypeNames.Float).Set(1.0)
+        cut = asset.cutout[m] if asset.cutout else None
+        if cut is not None:
+            _cutout_input(stage, full_path, surf, cut, cutout_files[m] if cutout_files else None)
         full.CreateSurfaceOutput().ConnectToSource(surf.ConnectableAPI(), "surface")
 
         lm_path = prim_path(full_path.rsplit("/", 1)[1] + "_lightmapped", "/texvis_baked/Materials")
@@ -187,6 +216,8 @@ def _materials(stage, asset, lightmap_file: str, texture_files: list[str | None]
         tex = _texture_shader(stage, lm_path, "Lightmap", lightmap_file, "st1", "raw",
                               scale=asset.albedo[m] / white, bias=asset.exitance_w_m2[m] / white)
         ls.CreateInput("emissiveColor", Sdf.ValueTypeNames.Color3f).ConnectToSource(tex.ConnectableAPI(), "rgb")
+        if cut is not None:
+            _cutout_input(stage, lm_path, ls, cut, cutout_files[m] if cutout_files else None)
         lmm.CreateSurfaceOutput().ConnectToSource(ls.ConnectableAPI(), "surface")
         prim = lmm.GetPrim()
         prim.CreateAttribute("texvis:lightmap", Sdf.ValueTypeNames.Asset).Set(Sdf.AssetPath(lightmap_file))
@@ -234,6 +265,9 @@ def write_lightmapped(path: Path, asset, *, lightmap_exr: Path, overwrite: bool 
     path = Path(path)
     usdz = path.suffix.lower() == ".usdz"
     tex_names = texture_file_names(asset)
+    cut_names = cutout_file_names(asset)
+    cut_data = [None if n is None else encoded_png_bytes(np.where(c.present, 255, 0).astype(np.uint8))
+                for n, c in zip(cut_names, asset.cutout or [None] * len(cut_names))]
     tex_dir = f"{path.stem}_textures"
     custom = {"texvis:source": str(asset.source), "texvis:displayWhite_W_m2": float(asset.display_white_w_m2),
               "texvis:lightmap": "irradiance W/m^2 in primvars:st1 (radiosity = albedo * lightmap + emission)"}
@@ -244,20 +278,22 @@ def write_lightmapped(path: Path, asset, *, lightmap_exr: Path, overwrite: bool 
                 layer_path = work / (path.stem + ".usdc")
                 shutil.copyfile(lightmap_exr, work / lightmap_exr.name)
                 lm_ref = lightmap_exr.name
-                for t, n in zip(asset.albedo_texture, tex_names):
+                for data, n in zip([t.data if t else None for t in asset.albedo_texture] + cut_data,
+                                   tex_names + cut_names):
                     if n is not None:
                         (work / tex_dir).mkdir(exist_ok=True)
-                        (work / tex_dir / n).write_bytes(t.data)
+                        (work / tex_dir / n).write_bytes(data)
             else:
                 layer_path = tmp
                 lm_ref = os.path.relpath(lightmap_exr, path.parent).replace(os.sep, "/")
-                for t, n in zip(asset.albedo_texture, tex_names):
+                for data, n in zip([t.data if t else None for t in asset.albedo_texture] + cut_data,
+                                   tex_names + cut_names):
                     if n is not None:
-                        place_file(t.data, path.parent / tex_dir / n, overwrite)
+                        place_file(data, path.parent / tex_dir / n, overwrite)
             stage = _new_stage(layer_path, asset.up_axis, asset.meters_per_unit, custom)
             refs = [None if n is None else f"{tex_dir}/{n}" for n in tex_names]
             prim_path = _PrimPaths()
-            mats = _materials(stage, asset, lm_ref, refs)
+            mats = _materials(stage, asset, lm_ref, refs, [None if n is None else f"{tex_dir}/{n}" for n in cut_names])
             for md in asset.meshes:
                 _write_mesh(stage, md, prim_path(md.name, "/texvis_baked/Geometry"), mats, asset.meters_per_unit)
             for cam in asset.cameras:

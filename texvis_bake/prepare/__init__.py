@@ -40,7 +40,7 @@ def prepare(scene: Scene, threads: int = 0, sky_quality_factor: float = 1.0, sky
                        np.concatenate([np.asarray(dl.half_angle_rad).reshape(-1), sky.half_angle_rad]),
                        np.concatenate([np.ones(len(dl), dtype=bool), sky.is_sun]))
     patches = build_patches(scene)
-    rays = RayScene(scene.triangle_vertices(), threads=threads)
+    rays = RayScene.for_scene(scene, threads=threads)
     patches.escape, patches.other = probe_sides(patches, rays)
     patches, enclosed = drop_enclosed(patches)
     h = build_hierarchy(patches, dirl.direction)

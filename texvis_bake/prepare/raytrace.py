@@ -3,16 +3,101 @@
 Embree (embreex) works in float32, so the scene is shifted to its bounding-box centre before the
 conversion: precision then follows the scene's size, not its distance from the origin. Rays are
 cast in large arrays, split across a thread pool (embreex releases the GIL).
+
+Alpha cut-outs (:class:`~texvis_bake.scene.Cutout`) are honoured here, so every visibility user
+sees them: cut-out triangles live in a second Embree scene; a ray that meets one is continued past
+it (from just beyond the hit) while the texel it hits is cut away, up to ``MAX_CUTOUT_LAYERS``
+layers (deeper stacks count as blocked). embreex has no intersection filter callbacks; the
+restarted rays are batched like any others.
 """
 from __future__ import annotations
 
 import os
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
 
 import numpy as np
 from numba import njit, prange
 
 _CHUNK = 1 << 16
+MAX_CUTOUT_LAYERS = 64
+
+
+@dataclass
+class AlphaMasks:
+    """The cut-out triangles of a scene, for the ray scene.
+
+    ``tri_mask`` (t,) int32: each scene triangle's mask (-1: opaque); ``corner_uv`` (t,3,2)
+    float32 ``st`` coordinates (NaN: none, read as present); ``texels`` (sum h*w,) uint8 the masks
+    row after row (row 0 the image's top, 1 = present), mask k at ``offset[k]`` with ``width[k]``,
+    ``height[k]``.
+    """
+
+    tri_mask: np.ndarray
+    corner_uv: np.ndarray
+    texels: np.ndarray
+    offset: np.ndarray
+    width: np.ndarray
+    height: np.ndarray
+
+    @classmethod
+    def of_scene(cls, scene) -> "AlphaMasks | None":
+        """The scene's cut-outs, or None when it has none."""
+        cut = scene.tri_cutout()
+        if not cut.any():
+            return None
+        index = np.full(max(len(scene.material_cutout), int(scene.tri_material.max()) + 1), -1, dtype=np.int32)
+        texels, offset, width, height = [], [], [], []
+        at = 0
+        for m, c in enumerate(scene.material_cutout):
+            if c is None:
+                continue
+            index[m] = len(offset)
+            present = np.ascontiguousarray(c.present, dtype=np.uint8)
+            texels.append(present.reshape(-1))
+            offset.append(at)
+            height.append(present.shape[0])
+            width.append(present.shape[1])
+            at += present.size
+        uv = (np.full((scene.n_triangles, 3, 2), np.nan, np.float32) if scene.corner_uv0 is None
+              else scene.corner_uv0.astype(np.float32))
+        return cls(index[scene.tri_material], uv, np.concatenate(texels), np.asarray(offset, np.int64),
+                   np.asarray(width, np.int32), np.asarray(height, np.int32))
+
+    def present(self, tri: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """(k,) bool: whether the surface exists at barycentric (u, v) (Embree's: the point
+        (1-u-v) p0 + u p1 + v p2) of scene triangles ``tri`` (k,) (opaque triangles: True)."""
+        return _present(np.asarray(tri, np.int64), np.asarray(u, np.float32), np.asarray(v, np.float32),
+                        self.tri_mask, self.corner_uv, self.texels, self.offset, self.width, self.height)
+
+
+@njit(cache=True, parallel=True)
+def _present(tri, u, v, tri_mask, corner_uv, texels, offset, width, height):
+    n = tri.shape[0]
+    out = np.ones(n, dtype=np.bool_)
+    for i in prange(n):
+        t = tri[i]
+        if t < 0:
+            continue
+        m = tri_mask[t]
+        if m < 0:
+            continue
+        w = width[m]
+        h = height[m]
+        if w * h == 1:
+            out[i] = texels[offset[m]] != 0
+            continue
+        b0 = 1.0 - u[i] - v[i]
+        s = b0 * corner_uv[t, 0, 0] + u[i] * corner_uv[t, 1, 0] + v[i] * corner_uv[t, 2, 0]
+        q = b0 * corner_uv[t, 0, 1] + u[i] * corner_uv[t, 1, 1] + v[i] * corner_uv[t, 2, 1]
+        if not (np.isfinite(s) and np.isfinite(q)):
+            continue
+        s -= np.floor(s)
+        q -= np.floor(q)
+        col = min(int(s * w), w - 1)
+        row = min(int((1.0 - q) * h), h - 1)
+        out[i] = texels[offset[m] + row * w + col] != 0
+    return out
 
 
 class RayScene:
@@ -20,9 +105,13 @@ class RayScene:
 
     ``triangles_m`` (t,3,3) float64 world positions in meters. ``epsilon_m`` is the offset used to
     leave and approach surfaces (relative to the scene size, so it scales with the scene).
+    ``alpha``: the scene's cut-outs (:meth:`AlphaMasks.of_scene`), or None. Counters:
+    ``rays_cast`` (Embree rays, restarts included), ``cutout_rays`` (queries that met a cut-out
+    triangle), ``cutout_rays_passed`` (of those, the ones the alpha test let through where a solid
+    surface would have stopped them).
     """
 
-    def __init__(self, triangles_m: np.ndarray, threads: int = 0):
+    def __init__(self, triangles_m: np.ndarray, threads: int = 0, alpha: AlphaMasks | None = None):
         import embreex.mesh_construction as mc
         import embreex.rtcore_scene as rs
 
@@ -35,12 +124,29 @@ class RayScene:
         self.diagonal_m = float(np.linalg.norm(hi - lo)) or 1.0
         self.epsilon_m = 1e-5 * self.diagonal_m
         self.n_triangles = len(tri)
+        self.alpha = alpha
+        cut = np.zeros(len(tri), dtype=bool) if alpha is None else alpha.tri_mask >= 0
+        # Scene-triangle index of each Embree primitive (None: the identity).
+        self._opaque_ids = None if not cut.any() else np.nonzero(~cut)[0]
+        self._cut_ids = np.nonzero(cut)[0]
         self._scene = rs.EmbreeScene()
-        if len(tri):
-            mc.TriangleMesh(self._scene, (tri - self.shift).astype(np.float32))
+        self._n_opaque = int((~cut).sum())
+        if self._n_opaque:
+            mc.TriangleMesh(self._scene, (tri[~cut] - self.shift).astype(np.float32))
+        self._cut_scene = None
+        if len(self._cut_ids):
+            self._cut_scene = rs.EmbreeScene()
+            mc.TriangleMesh(self._cut_scene, (tri[cut] - self.shift).astype(np.float32))
         self.threads = threads or (os.cpu_count() or 1)
         self._pool = ThreadPoolExecutor(self.threads) if self.threads > 1 else None
         self.rays_cast = 0
+        self.cutout_rays = 0
+        self.cutout_rays_passed = 0
+
+    @classmethod
+    def for_scene(cls, scene, threads: int = 0) -> "RayScene":
+        """The ray scene of a :class:`~texvis_bake.scene.Scene`, its cut-outs included."""
+        return cls(scene.triangle_vertices(), threads=threads, alpha=AlphaMasks.of_scene(scene))
 
     def close(self) -> None:
         if self._pool is not None:
@@ -48,13 +154,15 @@ class RayScene:
             self._pool = None
 
     def _run(self, origins: np.ndarray, dirs: np.ndarray, dists: np.ndarray, query: str,
-             shifted: bool = False):
+             shifted: bool = False, cut: bool = False):
+        """Embree on the opaque triangles (``cut``: on the cut-out ones); primIDs are Embree's."""
         n = len(origins)
         self.rays_cast += n
         o = np.asarray(origins, dtype=np.float32) if shifted else (origins - self.shift).astype(np.float32)
         d = dirs.astype(np.float32, copy=False)
         t = dists.astype(np.float32, copy=False)
-        if self.n_triangles == 0:
+        scene = self._cut_scene if cut else self._scene
+        if (cut and scene is None) or (not cut and self._n_opaque == 0):
             if query == "OCCLUDED":
                 return np.full(n, -1, dtype=np.int32)
             return {"primID": np.full(n, -1, np.int32), "tfar": t, "u": np.zeros(n, np.float32),
@@ -62,8 +170,8 @@ class RayScene:
 
         def call(sl):
             if query == "OCCLUDED":
-                return self._scene.run(o[sl], d[sl], dists=t[sl], query="OCCLUDED")
-            return self._scene.run(o[sl], d[sl], dists=t[sl], output=1)
+                return scene.run(o[sl], d[sl], dists=t[sl], query="OCCLUDED")
+            return scene.run(o[sl], d[sl], dists=t[sl], output=1)
 
         slices = [slice(i, min(i + _CHUNK, n)) for i in range(0, n, _CHUNK)]
         if self._pool is not None and len(slices) > 1:
@@ -77,13 +185,66 @@ class RayScene:
                     "u": np.zeros(0, np.float32), "v": np.zeros(0, np.float32)}
         return {k: np.concatenate([p[k] for p in parts]) for k in ("primID", "tfar", "u", "v")}
 
+    def _first_cutout_hit(self, o: np.ndarray, d: np.ndarray, tmax: np.ndarray, occlusion: bool):
+        """First *present* cut-out hit along shifted float32 rays ``o``/``d`` (k,3) within
+        ``tmax`` (k,): (scene triangle (k,) int64, -1 for none; distance; u; v) float64."""
+        k = len(o)
+        tri = np.full(k, -1, dtype=np.int64)
+        dist = np.asarray(tmax, dtype=np.float64).copy()
+        uu = np.zeros(k)
+        vv = np.zeros(k)
+        if self._cut_scene is None or k == 0:
+            return tri, dist, uu, vv
+        start = np.zeros(k)
+        rows = np.arange(k)
+        o64, d64 = o.astype(np.float64), d.astype(np.float64)
+        met = np.zeros(k, dtype=bool)
+        passed = np.zeros(k, dtype=bool)
+        for _ in range(MAX_CUTOUT_LAYERS):
+            if not len(rows):
+                break
+            org = o64[rows] + start[rows, None] * d64[rows]
+            left = np.maximum(dist[rows] - start[rows], 0.0)
+            res = self._run(org.astype(np.float32), d[rows], left.astype(np.float32), "INTERSECT",
+                            shifted=True, cut=True)
+            hit = res["primID"] != -1
+            met[rows[hit]] = True
+            g = self._cut_ids[res["primID"][hit]]
+            ok = self.alpha.present(g, res["u"][hit], res["v"][hit])
+            h_rows = rows[hit]
+            done = h_rows[ok]
+            tri[done] = g[ok]
+            dist[done] = start[done] + res["tfar"][hit][ok]
+            uu[done] = res["u"][hit][ok]
+            vv[done] = res["v"][hit][ok]
+            through = h_rows[~ok]
+            passed[through] = True
+            start[through] += res["tfar"][hit][~ok].astype(np.float64) + self.epsilon_m
+            rows = through
+        if len(rows):          # a deeper stack of cut-away texels: taken as a hit
+            tri[rows] = self._cut_ids[0]
+            dist[rows] = start[rows]
+        self.cutout_rays += int(met.sum())
+        self.cutout_rays_passed += int((passed & (tri < 0)).sum()) if occlusion else int(passed.sum())
+        return tri, dist, uu, vv
+
+    def _occluded_shifted(self, o: np.ndarray, d: np.ndarray, t: np.ndarray) -> np.ndarray:
+        """(k,) bool for shifted float32 segments: the opaque scene, then the cut-outs."""
+        blocked = self._run(o, d, t, "OCCLUDED", shifted=True) != -1
+        if self._cut_scene is not None:
+            rest = np.nonzero(~blocked)[0]
+            if len(rest):
+                tri = self._first_cutout_hit(o[rest], d[rest], t[rest], occlusion=True)[0]
+                blocked[rest] = tri >= 0
+        return blocked
+
     def occluded_where(self, origins: np.ndarray, targets: np.ndarray, mask: np.ndarray) -> np.ndarray:
         """(k,) bool: for rows with ``mask``, whether something lies strictly between origin and
         target; other rows False. Avoids copying the unmasked rows."""
         o, d, t, idx = _compact_segments(origins, targets, mask, self.shift, self.epsilon_m)
         out = np.zeros(len(origins), dtype=bool)
         if len(idx):
-            out[idx] = self._run(o, d, t, "OCCLUDED", shifted=True) != -1
+            out[idx] = self._occluded_shifted(o, d, t)
         return out
 
     def occluded(self, origins: np.ndarray, targets: np.ndarray) -> np.ndarray:
@@ -94,9 +255,8 @@ class RayScene:
         if not np.any(ok):
             return out
         if ok.all():             # the usual case: no copies of the rays
-            return self._run(o, d, t, "OCCLUDED", shifted=True) != -1
-        res = self._run(o[ok], d[ok], t[ok], "OCCLUDED", shifted=True)
-        out[ok] = res != -1
+            return self._occluded_shifted(o, d, t)
+        out[ok] = self._occluded_shifted(o[ok], d[ok], t[ok])
         return out
 
     def intersect(self, origins: np.ndarray, dirs: np.ndarray, tmax: np.ndarray | float | None = None):
@@ -106,8 +266,19 @@ class RayScene:
             tmax = np.full(n, 1e30)
         tmax = np.broadcast_to(np.asarray(tmax, dtype=np.float64), (n,))
         res = self._run(origins, dirs, tmax, "INTERSECT")
-        return (res["primID"].astype(np.int64), res["tfar"].astype(np.float64),
-                res["u"].astype(np.float64), res["v"].astype(np.float64))
+        prim = res["primID"].astype(np.int64)
+        dist = res["tfar"].astype(np.float64)
+        u, v = res["u"].astype(np.float64), res["v"].astype(np.float64)
+        if self._opaque_ids is not None:
+            hit = prim >= 0
+            prim[hit] = self._opaque_ids[prim[hit]]
+        if self._cut_scene is not None:
+            o = (origins - self.shift).astype(np.float32)
+            d = np.asarray(dirs, dtype=np.float32)
+            ctri, cdist, cu, cv = self._first_cutout_hit(o, d, np.where(prim >= 0, dist, tmax), occlusion=False)
+            nearer = ctri >= 0
+            prim[nearer], dist[nearer], u[nearer], v[nearer] = ctri[nearer], cdist[nearer], cu[nearer], cv[nearer]
+        return prim, dist, u, v
 
 
 @njit(cache=True, parallel=True)

@@ -31,7 +31,8 @@ class PreviewScene:
     (m,) bool (the lightmap holds the final colour); ``lightmap`` (h,w,3) float32 display units
     (irradiance / display white, or the colour itself where unlit); ``tri_double_sided`` (t,)
     bool (single-sided triangles are culled from behind, as renderers do);
-    ``display_white_w_m2`` the bake's display white (W/m^2 shown as 1.0)."""
+    ``display_white_w_m2`` the bake's display white (W/m^2 shown as 1.0); ``cutout`` per material
+    the alpha cut-out's ``present`` map (h,w) bool or None."""
 
     positions: np.ndarray
     uv0: np.ndarray
@@ -45,6 +46,7 @@ class PreviewScene:
     display_white_w_m2: float = 1.0
     tri_double_sided: np.ndarray | None = None
     cameras: list = field(default_factory=list)
+    cutout: list = field(default_factory=list)
 
 
 def _decode(data: bytes, name: str, colorspace: str) -> np.ndarray:
@@ -135,4 +137,5 @@ def load_preview(path: str | Path) -> PreviewScene:
     return PreviewScene(corners.astype(np.float32), uv0, flip(scene.corner_uv1), scene.tri_material.copy(),
                         scene.material_albedo_factor.astype(np.float32), textures,
                         (scene.material_exitance / white).astype(np.float32), unlit, lightmap,
-                        float(white), scene.tri_double_sided.copy(), cams)
+                        float(white), scene.tri_double_sided.copy(), cams,
+                        [None if c is None else c.present for c in scene.material_cutout])

@@ -4,7 +4,8 @@ One draw call per material and sidedness; 2 x 2 supersampling (averaged here) sm
 golden images are stable. Depth is logarithmic in the distance (written per fragment), so
 coplanar layers far from a camera with a 1 cm near plane do not fight. Single-sided surfaces
 are culled from behind (so a camera outside a room sees in through its walls, as in a
-renderer); double-sided ones are drawn from both sides.
+renderer); double-sided ones are drawn from both sides. Alpha cut-outs are discarded where their
+mask (nearest texel) is cut away.
 """
 from __future__ import annotations
 
@@ -38,6 +39,8 @@ _FRAGMENT = """
 #version 330
 uniform sampler2D lightmap;
 uniform sampler2D albedo_texture;
+uniform sampler2D cutout_texture;
+uniform bool has_cutout;
 uniform vec3 albedo_factor;
 uniform vec3 emission;
 uniform bool has_texture;
@@ -52,6 +55,8 @@ void main() {
     // Logarithmic depth: the projection's depth has too little precision far from a camera
     // with a near plane of 1 cm, so surfaces a fraction of a millimetre apart fight.
     gl_FragDepth = log2(v_w) * depth_scale;
+    // Alpha cut-outs: the nearest mask texel, as the bake reads it.
+    if (has_cutout && texture(cutout_texture, v_uv0).r < 0.5) discard;
     vec3 light = texture(lightmap, v_uv1).rgb;
     vec3 c;
     if (unlit) {
@@ -77,6 +82,12 @@ def _texture(ctx, image: np.ndarray, repeat: bool):
         tex.filter = (ctx.LINEAR_MIPMAP_LINEAR, ctx.LINEAR)
     else:
         tex.filter = (ctx.LINEAR, ctx.LINEAR)
+    return tex
+
+
+def _mask_texture(ctx, present: np.ndarray):
+    tex = _texture(ctx, np.repeat(present.astype(np.float32)[..., None], 3, axis=2), repeat=True)
+    tex.filter = (ctx.NEAREST, ctx.NEAREST)
     return tex
 
 
@@ -106,8 +117,10 @@ def render(scene: PreviewScene, view: View, size: tuple[int, int], exposure_ev: 
         lightmap.use(0)
         prog["lightmap"].value = 0
         prog["albedo_texture"].value = 1
+        prog["cutout_texture"].value = 2
         white = _texture(ctx, np.ones((1, 1, 3), np.float32), repeat=True)
         textures = [None if t is None else _texture(ctx, t, repeat=True) for t in scene.albedo_texture]
+        cutouts = [None if c is None else _mask_texture(ctx, c) for c in (scene.cutout or [None] * len(textures))]
         double = (scene.tri_double_sided if scene.tri_double_sided is not None
                   else np.ones(len(scene.tri_material), bool))
         groups = np.unique(np.column_stack([scene.tri_material, double]), axis=0)
@@ -121,6 +134,8 @@ def render(scene: PreviewScene, view: View, size: tuple[int, int], exposure_ev: 
             vbo = ctx.buffer(data.tobytes())
             vao = ctx.vertex_array(prog, [(vbo, "3f 2f 2f", "position", "uv0", "uv1")])
             (textures[m] or white).use(1)
+            (cutouts[m] or white).use(2)
+            prog["has_cutout"].value = cutouts[m] is not None
             prog["has_texture"].value = textures[m] is not None
             prog["unlit"].value = bool(scene.unlit[m])
             prog["albedo_factor"].value = tuple(float(x) for x in scene.albedo_factor[m])

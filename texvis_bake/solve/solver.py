@@ -27,7 +27,7 @@ from .gather import PUSH, gather, push_pull, receiver_balance
 from ..prepare.lights import Directional
 from .links import VIS_DEFERRED, VIS_PARTIAL
 from .refine import Links, Refiner, Thresholds
-from .convolution.decide import ConvParams, Decider
+from .convolution.decide import ConvParams, CutoutBlockers, Decider
 from .convolution.textures import ConvTextures
 from .solution import Solution
 from .transport import build_transport, rays_per_leaf, split_for_indirect, sum_bounces
@@ -347,6 +347,11 @@ def solve(prepared: Prepared, cfg: SolverConfig, progress=None, budget: Budget |
         # Measured on the window room: sky light through links loses 30-75 % of the room's light.
         raise ConfigError("indirect = 'links' does not carry DomeLight (sky) light yet; use the "
                           "default indirect = 'rays'")
+    if cfg.indirect == "links" and prepared.rays.alpha is not None:
+        # Links send an element's light from its whole area; a cut-out card reflects from its
+        # solid texels only (ray transport gets that from rays passing the cut-away ones).
+        raise ConfigError("indirect = 'links' does not honour alpha cut-outs as reflectors yet; use "
+                          "the default indirect = 'rays'")
     budget = budget or Budget(cfg.time_limit, cfg.max_memory)
     h = prepared.hierarchy
     params = resolve_parameters(prepared, cfg)
@@ -357,7 +362,8 @@ def solve(prepared: Prepared, cfg: SolverConfig, progress=None, budget: Budget |
         decider = Decider(h, dirl, ConvParams(params.e_max_m, params.a_min_m2, params.t_max_s,
                                               cfg.max_sub_blockers, params.display_white_w_m2,
                                               min(1.0, 4.0 * params.eps_max_w_m2 / params.display_white_w_m2),
-                                              params.area_min_m2))
+                                              params.area_min_m2),
+                          CutoutBlockers.of(prepared.scene, h.patches, prepared.rays.alpha))
     textures = ConvTextures()
     refiner = Refiner(h, prepared.rays, dirl, thr, decider)
     refiner.budget = budget

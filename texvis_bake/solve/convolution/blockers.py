@@ -12,9 +12,13 @@ bound is zero is opened (up to a budget) so that one large cluster does not hide
 answer.
 
 :func:`blocker_triangles` lists the patches of the chosen blockers that meet the shaft and clips
-them to the space in front of both the receiver's and the source's planes.
+them to the space in front of both the receiver's and the source's planes. Alpha cut-out blockers
+keep their scene triangles and texture coordinates (:class:`BlockerAlpha`) through every clip, so
+their images are drawn from the alpha texture (:func:`.raster.coverage`).
 """
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 from numba import njit, prange
@@ -308,3 +312,47 @@ def clip_triangles(tris, planes):
             src[cnt] = t
             cnt += 1
     return out[:cnt], src[:cnt]
+
+
+@dataclass
+class BlockerAlpha:
+    """The cut-outs of one sub-blocker's triangles: ``uv`` (m,3,2) float64 ``st`` coordinates of
+    each corner, ``mask`` (m,) int32 each triangle's mask in ``masks`` (an
+    :class:`~texvis_bake.prepare.raytrace.AlphaMasks`; -1: opaque)."""
+
+    uv: np.ndarray
+    mask: np.ndarray
+    masks: object
+
+    def take(self, rows: np.ndarray) -> "BlockerAlpha":
+        return BlockerAlpha(self.uv[rows], self.mask[rows], self.masks)
+
+    def clipped(self, out: np.ndarray, src: np.ndarray, tris: np.ndarray) -> "BlockerAlpha":
+        """The alpha of ``out`` (k',3,3), pieces of ``tris[src]`` (what :func:`clip_triangles`
+        returns): each corner's coordinates from its barycentrics in the source triangle."""
+        return BlockerAlpha(carry_uv(out, tris[src], self.uv[src]), self.mask[src], self.masks)
+
+
+def carry_uv(points: np.ndarray, tris: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """(k,3,2) coordinates at ``points`` (k,3,3) lying in triangles ``tris`` (k,3,3) whose
+    corners carry ``uv`` (k,3,2) (barycentric interpolation; the points are in the planes)."""
+    a = tris[:, None, 0]
+    e1, e2 = (tris[:, 1] - tris[:, 0])[:, None], (tris[:, 2] - tris[:, 0])[:, None]
+    p = points - a
+    d11 = (e1 * e1).sum(-1)
+    d12 = (e1 * e2).sum(-1)
+    d22 = (e2 * e2).sum(-1)
+    p1 = (p * e1).sum(-1)
+    p2 = (p * e2).sum(-1)
+    det = d11 * d22 - d12 * d12
+    det = np.where(np.abs(det) > 0, det, 1.0)
+    b1 = (d22 * p1 - d12 * p2) / det
+    b2 = (d11 * p2 - d12 * p1) / det
+    b0 = 1.0 - b1 - b2
+    return (b0[..., None] * uv[:, None, 0] + b1[..., None] * uv[:, None, 1] + b2[..., None] * uv[:, None, 2])
+
+
+def clip_blockers(tris: np.ndarray, planes: np.ndarray, alpha: "BlockerAlpha | None"):
+    """:func:`clip_triangles` keeping the cut-outs' coordinates: (triangles, alpha or None)."""
+    out, src = clip_triangles(np.ascontiguousarray(tris), np.ascontiguousarray(planes, dtype=np.float64))
+    return out, (None if alpha is None else alpha.clipped(out, src, tris))

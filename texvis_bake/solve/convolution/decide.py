@@ -49,7 +49,7 @@ import numpy as np
 
 from ...prepare.hierarchy import CLUSTER, Hierarchy
 from ...prepare.lights import Directional
-from .blockers import clip_triangles, select_blockers, shaft_patches
+from .blockers import BlockerAlpha, clip_blockers, select_blockers, shaft_patches
 from .cost import fft_cost_constant, predicted_seconds
 from .mask import Source, make_frame, polygon_triangles, source_extent, view_direction
 
@@ -86,6 +86,41 @@ class Plan:
     penumbra_error_m: float
     predicted_s: float
     layers: list | None = None  # plane depths per sub-blocker (None: one plane at mid depth)
+    alpha: list | None = None   # BlockerAlpha or None per sub-blocker (alpha cut-outs)
+
+
+@dataclass
+class CutoutBlockers:
+    """The scene triangles of alpha cut-out patches, so their blocker images come from the alpha
+    texture: ``is_cut`` (p,) bool; patch p's triangles are rows ``ptr[p]:ptr[p+1]`` of ``verts``
+    (k,3,3) m and ``alpha`` (their texture coordinates and masks)."""
+
+    is_cut: np.ndarray
+    ptr: np.ndarray
+    verts: np.ndarray
+    alpha: BlockerAlpha
+
+    @classmethod
+    def of(cls, scene, patches, masks) -> "CutoutBlockers | None":
+        """From the scene, its patches and the ray scene's masks (None: no cut-outs)."""
+        if masks is None:
+            return None
+        cut_tri = masks.tri_mask >= 0
+        owner = np.concatenate([patches.tri_front, patches.tri_back])
+        tri = np.concatenate([np.arange(len(cut_tri))] * 2)
+        keep = (owner >= 0) & np.concatenate([cut_tri, cut_tri])
+        owner, tri = owner[keep], tri[keep]
+        order = np.argsort(owner, kind="stable")
+        owner, tri = owner[order], tri[order]
+        ptr = np.searchsorted(owner, np.arange(len(patches) + 1)).astype(np.int64)
+        is_cut = np.zeros(len(patches), dtype=bool)
+        is_cut[owner] = True
+        alpha = BlockerAlpha(masks.corner_uv[tri].astype(np.float64), masks.tri_mask[tri], masks)
+        return cls(is_cut, ptr, scene.triangle_vertices()[tri], alpha)
+
+    def of_patches(self, pids: np.ndarray) -> tuple[np.ndarray, BlockerAlpha]:
+        rows = np.concatenate([np.arange(self.ptr[p], self.ptr[p + 1]) for p in pids]) if len(pids) else np.zeros(0, np.int64)
+        return self.verts[rows], self.alpha.take(rows)
 
 
 @dataclass
@@ -96,7 +131,9 @@ class DecideStats:
 
 
 class Decider:
-    def __init__(self, h: Hierarchy, dirl: Directional, params: ConvParams):
+    def __init__(self, h: Hierarchy, dirl: Directional, params: ConvParams,
+                 cutouts: CutoutBlockers | None = None):
+        self.cutouts = cutouts
         self.h = h
         self.dirl = dirl
         self.p = params
@@ -249,8 +286,9 @@ class Decider:
                       centre=nd.centre[e], normal=nd.normal[e])
 
     def blocker_triangles(self, r: int, e: int, nodes: np.ndarray, rnormal: np.ndarray,
-                          rcentre: np.ndarray) -> np.ndarray:
-        """World triangles (m,3,3) of the blockers, clipped to lie in front of both ends."""
+                          rcentre: np.ndarray) -> tuple[np.ndarray, BlockerAlpha | None]:
+        """World triangles (m,3,3) of the blockers, clipped to lie in front of both ends, and
+        their alpha cut-outs (None: all opaque)."""
         h = self.h
         nd = h.nodes
         n = nd.n
@@ -262,18 +300,26 @@ class Decider:
                            nd.patch_lo[:n], nd.patch_hi[:n], dirs, half, 2.0 * h.diagonal_m,
                            1e-7 * h.diagonal_m)
         if len(pn) == 0:
-            return np.zeros((0, 3, 3))
-        tris = polygon_triangles(nd.verts[pn], nd.nverts[pn])[0]
+            return np.zeros((0, 3, 3)), None
+        alpha = None
+        cut = np.zeros(len(pn), dtype=bool) if self.cutouts is None else self.cutouts.is_cut[nd.patch_lo[pn]]
+        tris = polygon_triangles(nd.verts[pn[~cut]], nd.nverts[pn[~cut]])[0]
+        if cut.any():
+            # Cut-out patches as their scene triangles, which carry the texture coordinates.
+            ctris, calpha = self.cutouts.of_patches(nd.patch_lo[pn[cut]])
+            alpha = BlockerAlpha(np.concatenate([np.full((len(tris), 3, 2), np.nan), calpha.uv]),
+                                 np.concatenate([np.full(len(tris), -1, np.int32), calpha.mask]), calpha.masks)
+            tris = np.concatenate([tris, ctris])
         tol = 1e-6 * h.diagonal_m
         planes = [np.append(rnormal, rnormal @ rcentre + tol)]
         if e >= 0 and nd.kind[e] != CLUSTER:
             planes.append(np.append(nd.normal[e], nd.normal[e] @ nd.centre[e] + tol))
-        return clip_triangles(np.ascontiguousarray(tris), np.array(planes))[0]
+        return clip_blockers(tris, np.array(planes), alpha)
 
     def _plan(self, r: int, e: int, nodes: np.ndarray, n: int):
         poly, nv, rnormal, rcentre, _ = self.receivers(np.array([r]))
         poly, nv = poly[0], int(nv[0])
-        tris = self.blocker_triangles(r, e, nodes, rnormal[0], rcentre[0])
+        tris, alpha = self.blocker_triangles(r, e, nodes, rnormal[0], rcentre[0])
         if len(tris) == 0:
             return None, R_NONE
         src = self.source_of(e)
@@ -284,9 +330,9 @@ class Decider:
             # A cluster source: blockers lie beyond its deepest point along the main direction.
             src_depth = float(frame.local(src.polys.reshape(-1, 3))[:, 2].max())
             d = frame.axes[2]
-            tris = clip_triangles(np.ascontiguousarray(tris),
-                                  np.array([np.append(d, d @ frame.origin + src_depth + 1e-6 * frame.h_r)]))[0]
-        tris = _in_shaft(frame, src, poly[:nv], tris)
+            tris, alpha = clip_blockers(tris, np.array([np.append(d, d @ frame.origin + src_depth + 1e-6 * frame.h_r)]),
+                                        alpha)
+        tris, alpha = _in_shaft(frame, src, poly[:nv], tris, alpha)
         if len(tris) == 0:
             return None, R_NONE
         depth = frame.local(tris.reshape(-1, 3))[:, 2].reshape(-1, 3)
@@ -333,9 +379,9 @@ class Decider:
         if pred > self.p.t_max_s:
             return None, R_TIME
         subs = [tris]
-        return Plan(r, e, n, subs, poly, nv, float(err), pred, [planes]), None
+        return Plan(r, e, n, subs, poly, nv, float(err), pred, [planes], [alpha]), None
 
-def _in_shaft(frame, src: Source, recv: np.ndarray, tris: np.ndarray) -> np.ndarray:
+def _in_shaft(frame, src: Source, recv: np.ndarray, tris: np.ndarray, alpha=None):
     """The blocker triangles clipped to the shaft: the convex hull of the receiver and the
     source polygons (a distant light: the receiver swept toward it, widened by its cone), so
     that surfaces beside the shaft (walls meeting the receiver's edge) do not count as blockers.
@@ -394,13 +440,14 @@ def _in_shaft(frame, src: Source, recv: np.ndarray, tris: np.ndarray) -> np.ndar
             for nn, oo in zip(sign * nrm[m], sign * off[m]):
                 planes.append(np.append(nn, oo + 1e-6 * size))
     if not planes:
-        return tris
-    out = clip_triangles(np.ascontiguousarray(tris), np.array(planes))[0]
+        return tris, alpha
+    out, alpha = clip_blockers(tris, np.array(planes), alpha)
     if len(out) == 0:
-        return out
+        return out, alpha
     area = 0.5 * np.linalg.norm(np.cross(out[:, 1] - out[:, 0], out[:, 2] - out[:, 0]), axis=1)
     scale = float(np.ptp(recv, axis=0).max()) ** 2
-    return out[area > 1e-10 * scale]
+    big = area > 1e-10 * scale
+    return out[big], (None if alpha is None else alpha.take(np.nonzero(big)[0]))
 
 
 

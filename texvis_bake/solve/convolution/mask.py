@@ -40,7 +40,7 @@ import numpy as np
 from numba import njit
 from scipy.ndimage import map_coordinates
 
-from .blockers import clip_triangles
+from .blockers import clip_blockers
 from .fft import Correlator, padded_shape
 from .raster import coverage, depth_image, disk_image, value_image
 
@@ -236,12 +236,15 @@ def _source_plane_points(frame: Frame, source: Source, xy: np.ndarray) -> np.nda
 
 def shadow_mask(frame: Frame, source: Source, recv_poly: np.ndarray, recv_nv: int,
                 sub_blockers: list[np.ndarray], n: int, irradiance_weighted: bool = True,
-                layers: list | None = None) -> tuple[ShadowMask, MaskTimes]:
+                layers: list | None = None, alpha: list | None = None) -> tuple[ShadowMask, MaskTimes]:
     """The mask (about n x n texels over the receiver) for blockers given as world triangles,
     one (m,3,3) array per sub-blocker (already clipped to lie between source and receiver).
     ``irradiance_weighted=False`` gives the seed's bare area fraction of the source.
     ``layers[i]``: plane depths for sub-blocker i (None: one plane at the middle of its depth
-    range); several planes make it a layered sub-blocker (:func:`_blend_layers`)."""
+    range); several planes make it a layered sub-blocker (:func:`_blend_layers`). ``alpha[i]``:
+    the cut-outs of sub-blocker i's triangles (:class:`.blockers.BlockerAlpha`) or None; its
+    images are then drawn from the alpha texture (the silhouette depth that picks a layered
+    sub-blocker's plane still counts the cut-away parts)."""
     times = MaskTimes()
     t0 = time.perf_counter()
     recv = recv_poly[:recv_nv]
@@ -256,6 +259,7 @@ def shadow_mask(frame: Frame, source: Source, recv_poly: np.ndarray, recv_nv: in
     keep = [i for i, b in enumerate(sub_blockers) if len(b)]
     blockers = [sub_blockers[i].reshape(-1, 3, 3) for i in keep]
     layers = None if layers is None else [layers[i] for i in keep]
+    alphas = [None if alpha is None else alpha[i] for i in keep]
     mask = ShadowMask(frame, grid, pix, np.ones(nxy, np.float32))
     if not blockers:
         times.images_s += time.perf_counter() - t0
@@ -270,7 +274,7 @@ def shadow_mask(frame: Frame, source: Source, recv_poly: np.ndarray, recv_nv: in
     # mask plane's, not the point's (the Cornell back wall behind the tall block got too dark).
     depth_scale = max(abs(frame.h_r), max(float(np.ptp(lc[..., 2])) for lc in local), 1e-12)
     flat = float(np.ptp(frame.local(recv)[:, 2])) <= 1e-3 * depth_scale
-    layer_of, layer_h, layer_tris, layer_slab = [], [], [], []
+    layer_of, layer_h, layer_tris, layer_slab, layer_alpha = [], [], [], [], []
     for i, lc in enumerate(local):
         hs = None if layers is None or layers[i] is None else np.sort(np.asarray(layers[i], dtype=np.float64))
         if hs is None or len(hs) == 0:
@@ -278,17 +282,19 @@ def shadow_mask(frame: Frame, source: Source, recv_poly: np.ndarray, recv_nv: in
         layer_of += [i] * len(hs)
         layer_h += list(hs)
         layer_tris += [lc] * len(hs)
+        layer_alpha += [alphas[i]] * len(hs)
         layer_slab += [False] * len(hs)
         if len(hs) > 1 and flat:
             cuts = np.concatenate([[-np.inf], 0.5 * (hs[1:] + hs[:-1]), [np.inf]])
             for hj, lo_, hi_ in zip(hs, cuts[:-1], cuts[1:]):
                 bounds = [[0.0, 0.0, 1.0, lo_], [0.0, 0.0, -1.0, -hi_]]     # lo <= depth <= hi
-                part = clip_triangles(np.ascontiguousarray(lc),
-                                      np.array([b for b in bounds if np.isfinite(b[3])]))[0]
+                part, part_alpha = clip_blockers(lc, np.array([b for b in bounds if np.isfinite(b[3])]),
+                                                 alphas[i])
                 if len(part):
                     layer_of.append(i)
                     layer_h.append(hj)
                     layer_tris.append(part)
+                    layer_alpha.append(part_alpha)
                     layer_slab.append(True)
     layer_of = np.array(layer_of)
     layer_slab = np.array(layer_slab, dtype=bool)
@@ -310,7 +316,7 @@ def shadow_mask(frame: Frame, source: Source, recv_poly: np.ndarray, recv_nv: in
         # Sharp layers: coverage on the receiver's own grid, scaled into their plane.
         q = frame.onto(layer_tris[j].reshape(-1, 3), h_b[j]).reshape(-1, 3, 2)
         origin = t[j] * (grid - 0.5 * pix)
-        res_vis[j] = 1.0 - coverage((q - origin) / (t[j] * pix), nxy)
+        res_vis[j] = 1.0 - coverage((q - origin) / (t[j] * pix), nxy, *_alpha_args(frame, layer_tris[j], layer_alpha[j]))
     first_order = False
     if np.any(conv):
         # Source image: m_s texels across the source, so that every layer's penumbra is
@@ -374,7 +380,7 @@ def shadow_mask(frame: Frame, source: Source, recv_poly: np.ndarray, recv_nv: in
             q0 = t[j] * (r_lo - rho_j)           # blocker-plane coordinate of mask texel 0's centre
             b_origin = q0 + k[j] * s_lo          # lower corner of blocker texel 0
             q = frame.onto(layer_tris[j].reshape(-1, 3), h_b[j]).reshape(-1, 3, 2)
-            img = coverage((q - b_origin) / h_j, size)
+            img = coverage((q - b_origin) / h_j, size, *_alpha_args(frame, layer_tris[j], layer_alpha[j]))
             times.images_s += time.perf_counter() - t0
             t1 = time.perf_counter()
             occl = corr.correlate(img, tuple(n_j))
@@ -431,6 +437,17 @@ def shadow_mask(frame: Frame, source: Source, recv_poly: np.ndarray, recv_nv: in
     mask.v = np.clip(v0, 0.0, 1.0).astype(np.float32)
     mask.w = w.astype(np.float32) if first_order else None
     return mask, times
+
+
+def _alpha_args(frame: Frame, tris_local: np.ndarray, alpha) -> tuple:
+    """(alpha, reciprocal corner depths) for :func:`.raster.coverage` of triangles given in the
+    frame's coordinates (k,3,3): a perspective projection interpolates 1/h."""
+    if alpha is None:
+        return None, None
+    if frame.distant:
+        return alpha, None
+    h = np.maximum(tris_local[..., 2], 1e-6 * max(frame.h_r, 1e-12))
+    return alpha, 1.0 / h
 
 
 def _blend_layers(frame: Frame, local: np.ndarray, planes: np.ndarray, vis: list, o1: list,

@@ -70,10 +70,95 @@ def _raster(tris, values, nx, ny, ss, use_values):
     return out
 
 
-def coverage(tris_px: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
-    """Fraction (nx, ny) float64 of each pixel covered by the union of ``tris_px`` (k,3,2)."""
+def coverage(tris_px: np.ndarray, shape: tuple[int, int], alpha=None, inv_depth: np.ndarray | None = None) -> np.ndarray:
+    """Fraction (nx, ny) float64 of each pixel covered by the union of ``tris_px`` (k,3,2).
+
+    ``alpha`` (a :class:`.blockers.BlockerAlpha` of the triangles): a supersample covers only
+    where the triangle's alpha texture is present there; ``inv_depth`` (k,3) the reciprocal
+    depth of each corner when the triangles are a perspective projection (texture coordinates
+    are interpolated perspective-correct), None for an orthographic one."""
     tris = np.ascontiguousarray(tris_px, dtype=np.float64).reshape(-1, 3, 2)
-    return _raster(tris, np.zeros(len(tris)), int(shape[0]), int(shape[1]), SUPERSAMPLE, False)
+    if alpha is None or not np.any(alpha.mask >= 0):
+        return _raster(tris, np.zeros(len(tris)), int(shape[0]), int(shape[1]), SUPERSAMPLE, False)
+    m = alpha.masks
+    w = np.ones((len(tris), 3)) if inv_depth is None else np.ascontiguousarray(inv_depth, dtype=np.float64).reshape(-1, 3)
+    return _raster_alpha(tris, np.ascontiguousarray(alpha.uv, dtype=np.float64), w,
+                         np.ascontiguousarray(alpha.mask, dtype=np.int32), m.texels, m.offset, m.width,
+                         m.height, int(shape[0]), int(shape[1]), SUPERSAMPLE)
+
+
+@njit(cache=True)
+def _raster_alpha(tris, uv, wts, mask, texels, offset, width, height, nx, ny, ss):
+    """:func:`_raster`'s coverage, a supersample counting where the triangle's alpha mask (nearest
+    texel, repeated) is present at its perspective-correct texture coordinates."""
+    out = np.zeros((nx, ny), dtype=np.float64)
+    bx0, bx1, by0, by1 = nx, -1, ny, -1
+    for t in range(tris.shape[0]):
+        xs = (tris[t, 0, 0], tris[t, 1, 0], tris[t, 2, 0])
+        ys = (tris[t, 0, 1], tris[t, 1, 1], tris[t, 2, 1])
+        if not (np.isfinite(xs[0]) and np.isfinite(xs[1]) and np.isfinite(xs[2])
+                and np.isfinite(ys[0]) and np.isfinite(ys[1]) and np.isfinite(ys[2])):
+            continue
+        bx0 = min(bx0, max(int(np.floor(min(xs[0], xs[1], xs[2]))), 0))
+        bx1 = max(bx1, min(int(np.ceil(max(xs[0], xs[1], xs[2]))), nx - 1))
+        by0 = min(by0, max(int(np.floor(min(ys[0], ys[1], ys[2]))), 0))
+        by1 = max(by1, min(int(np.ceil(max(ys[0], ys[1], ys[2]))), ny - 1))
+    if bx1 < bx0 or by1 < by0:
+        return out
+    ox, oy = bx0 * ss, by0 * ss
+    wx, wy = (bx1 - bx0 + 1) * ss, (by1 - by0 + 1) * ss
+    sub = np.zeros((wx, wy), dtype=np.uint8)
+    inv = 1.0 / ss
+    for t in range(tris.shape[0]):
+        x0, y0 = tris[t, 0, 0], tris[t, 0, 1]
+        x1, y1 = tris[t, 1, 0], tris[t, 1, 1]
+        x2, y2 = tris[t, 2, 0], tris[t, 2, 1]
+        area = (x1 - x0) * (y2 - y0) - (x2 - x0) * (y1 - y0)
+        if area == 0.0 or not np.isfinite(area):
+            continue
+        m = mask[t]
+        w = width[m] if m >= 0 else 1
+        h = height[m] if m >= 0 else 1
+        const = m < 0 or w * h == 1
+        if const and m >= 0 and texels[offset[m]] == 0:
+            continue                     # cut away everywhere
+        lo_x = max(int(np.floor(min(x0, x1, x2) * ss)), ox)
+        hi_x = min(int(np.ceil(max(x0, x1, x2) * ss)), ox + wx - 1)
+        lo_y = max(int(np.floor(min(y0, y1, y2) * ss)), oy)
+        hi_y = min(int(np.ceil(max(y0, y1, y2) * ss)), oy + wy - 1)
+        for sx in range(lo_x, hi_x + 1):
+            px = (sx + 0.5) * inv
+            for sy in range(lo_y, hi_y + 1):
+                py = (sy + 0.5) * inv
+                # barycentrics of the three corners (signed areas over the whole)
+                l0 = ((x1 - px) * (y2 - py) - (x2 - px) * (y1 - py)) / area
+                l1 = ((x2 - px) * (y0 - py) - (x0 - px) * (y2 - py)) / area
+                l2 = 1.0 - l0 - l1
+                if l0 < 0.0 or l1 < 0.0 or l2 < 0.0:
+                    continue
+                if not const:
+                    q0, q1, q2 = l0 * wts[t, 0], l1 * wts[t, 1], l2 * wts[t, 2]
+                    qs = q0 + q1 + q2
+                    if qs > 0.0:
+                        q0, q1, q2 = q0 / qs, q1 / qs, q2 / qs
+                    s = q0 * uv[t, 0, 0] + q1 * uv[t, 1, 0] + q2 * uv[t, 2, 0]
+                    v = q0 * uv[t, 0, 1] + q1 * uv[t, 1, 1] + q2 * uv[t, 2, 1]
+                    if np.isfinite(s) and np.isfinite(v):
+                        s -= np.floor(s)
+                        v -= np.floor(v)
+                        col = min(int(s * w), w - 1)
+                        row = min(int((1.0 - v) * h), h - 1)
+                        if texels[offset[m] + row * w + col] == 0:
+                            continue
+                sub[sx - ox, sy - oy] = 1
+    for i in range(bx1 - bx0 + 1):
+        for j in range(by1 - by0 + 1):
+            c = 0
+            for a in range(ss):
+                for b in range(ss):
+                    c += sub[i * ss + a, j * ss + b]
+            out[bx0 + i, by0 + j] = c / (ss * ss)
+    return out
 
 
 def value_image(tris_px: np.ndarray, values: np.ndarray, shape: tuple[int, int]) -> np.ndarray:

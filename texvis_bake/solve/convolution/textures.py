@@ -144,7 +144,7 @@ class ConvTextures:
             self.seconds_other += time.perf_counter() - t0
             mask, times = shadow_mask(frame, src, p.recv_poly, p.recv_nv, p.sub_blockers, p.n,
                                       irradiance_weighted=src.normal is not None or src.distant,
-                                      layers=p.layers)
+                                      layers=p.layers, alpha=p.alpha)
             self.seconds_images += times.images_s
             self.seconds_fft += times.fft_s
             self.ffts += times.ffts
