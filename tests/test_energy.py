@@ -82,9 +82,7 @@ def test_openness_of_an_open_box_floor_is_one_minus_the_form_factor_to_the_openi
 
 
 def test_normalisation_balances_a_closed_room_and_leaves_an_open_scene_near_alone():
-    # (The unnormalised links miss 2.1 % of this room's balance; with jittered visibility rays
-    # the edge-on emitter's room, used before, is off by only 0.6 % without normalisation.)
-    add, kw, _ = CASES["coincident coplanar faces"]
+    add, kw, _ = CASES["emitter edge-on to and behind receivers"]
     prepared = prepare(room(add, **kw))
     try:
         before, _ = _balance(solve(prepared, SolverConfig(quality="low", indirect="links",

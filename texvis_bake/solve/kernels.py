@@ -340,13 +340,9 @@ def geometric_terms(recv, emit, kind, verts, nverts, normal, centre, lo, hi, are
 
 @njit(cache=True, parallel=True)
 def build_rays(recv, emit, samples, sample_n, emit_samples, emit_sample_n, dir_direction,
-               dir_half_angle, n_rays, eps, far, kind, verts, nverts):
+               dir_half_angle, n_rays, eps, far):
     """Ray end points for ``n_rays`` rays per link, their applicability, transfer kernel and
-    the emitter sample each ray aims at (see links.visibility). On an element (either end) ray
-    k leaves from a point of the child quarter of sample k % 4, stratified within it over the
-    rays that share it and jittered by a hash of (receiver, emitter, k): fixed sample points
-    miss a shadow edge that runs between them at the same place on every element of an aligned
-    mesh (a window recess's shadow strip along a wall), a bias the jitter turns into noise."""
+    the emitter sample each ray aims at (see links.visibility)."""
     L = recv.shape[0]
     n = L * n_rays
     origins = np.empty((n, 3))
@@ -358,31 +354,18 @@ def build_rays(recv, emit, samples, sample_n, emit_samples, emit_sample_n, dir_d
         r = recv[li]
         e = emit[li]
         off = (r * 7 + (e if e >= 0 else -e) * 13) % 4
-        per = max(n_rays // 4, 1)
         for k in range(n_rays):
             i = li * n_rays + k
             rs = k % 4
             ek = (k + k // 4 + off) % 4
             es[i] = ek
             rn = sample_n[r, rs]
-            if kind[r] != CLUSTER:
-                _quarter_point(verts[r], nverts[r] == 4, rs, k // 4, per, _hash01(r, e, k, 1),
-                               _hash01(r, e, k, 2), origins[i])
-                for c in range(3):
-                    origins[i, c] += eps * rn[c]
-            else:
-                for c in range(3):
-                    origins[i, c] = samples[r, rs, c] + eps * rn[c]
+            for c in range(3):
+                origins[i, c] = samples[r, rs, c] + eps * rn[c]
             if e >= 0:
                 en = emit_sample_n[e, ek]
-                if kind[e] != CLUSTER:
-                    _quarter_point(verts[e], nverts[e] == 4, ek, k // 4, per, _hash01(r, e, k, 3),
-                                   _hash01(r, e, k, 4), targets[i])
-                    for c in range(3):
-                        targets[i, c] += eps * en[c]
-                else:
-                    for c in range(3):
-                        targets[i, c] = emit_samples[e, ek, c] + eps * en[c]
+                for c in range(3):
+                    targets[i, c] = emit_samples[e, ek, c] + eps * en[c]
                 dx = targets[i, 0] - origins[i, 0]
                 dy = targets[i, 1] - origins[i, 1]
                 dz = targets[i, 2] - origins[i, 2]
@@ -430,55 +413,6 @@ def build_rays(recv, emit, samples, sample_n, emit_samples, emit_sample_n, dir_d
                     applicable[i] = True
                     kern[i] = cr
     return origins, targets, applicable, kern, es
-
-
-@njit(cache=True)
-def _hash01(a, b, c, salt):
-    """A number in [0, 1) from four integers (splitmix64's finaliser, unsigned 64-bit wrap):
-    the same on every run and machine."""
-    x = (np.uint64(a & 0xFFFFFFFF) * np.uint64(0x9E3779B97F4A7C15)
-         + np.uint64((b + 7) & 0xFFFFFFFF) * np.uint64(0xBF58476D1CE4E5B9)
-         + np.uint64(c & 0xFFFFFFFF) * np.uint64(0x94D049BB133111EB) + np.uint64(salt))
-    x ^= x >> np.uint64(30)
-    x *= np.uint64(0xBF58476D1CE4E5B9)
-    x ^= x >> np.uint64(27)
-    x *= np.uint64(0x94D049BB133111EB)
-    x ^= x >> np.uint64(31)
-    return float(x >> np.uint64(11)) * (1.0 / 9007199254740992.0)
-
-
-@njit(cache=True)
-def _quarter_point(v, quad, q, stratum, strata, ja, jb, out):
-    """A point of child quarter ``q`` of polygon ``v`` (4,3) (the numbering of
-    prepare.elements), in stratum ``stratum`` of ``strata`` (a g x g grid when square, else
-    strips), jittered by (ja, jb) in [0,1)."""
-    g = int(math.sqrt(strata) + 0.5)
-    if g * g == strata:
-        a = ((stratum % g) + ja) / g
-        b = ((stratum // g) + jb) / g
-    else:
-        a = ((stratum % strata) + ja) / strata
-        b = jb
-    if quad:
-        u = (0.5 if q == 1 or q == 2 else 0.0) + 0.5 * a
-        w = (0.5 if q >= 2 else 0.0) + 0.5 * b
-        for x in range(3):
-            out[x] = ((1 - u) * (1 - w) * v[0, x] + u * (1 - w) * v[1, x] + u * w * v[2, x]
-                      + (1 - u) * w * v[3, x])
-        return
-    sa = math.sqrt(a)
-    for x in range(3):
-        p0, p1, p2 = v[0, x], v[1, x], v[2, x]
-        mab, mbc, mca = 0.5 * (p0 + p1), 0.5 * (p1 + p2), 0.5 * (p2 + p0)
-        if q == 0:
-            c0, c1, c2 = p0, mab, mca
-        elif q == 1:
-            c0, c1, c2 = mab, p1, mbc
-        elif q == 2:
-            c0, c1, c2 = mca, mbc, p2
-        else:
-            c0, c1, c2 = mbc, mca, mab
-        out[x] = (1 - sa) * c0 + sa * (1 - b) * c1 + sa * b * c2
 
 
 @njit(cache=True, parallel=True)

@@ -63,9 +63,7 @@ def visibility(h: Hierarchy, rays: RayScene, recv: np.ndarray, emit: np.ndarray,
     """(V fraction (L,), state (L,) int8, emitter sample weights (L,4)) for pairs.
 
     One ray per receiver sample k (k < n_rays, cycling over the 4 samples) to emitter sample
-    (k + k//4 + offset) % 4, offset varying with the link so that pairings decorrelate; on an
-    element the ray's end is a stratified, hashed point of that sample's child quarter
-    (:func:`kernels.build_rays`). A ray
+    (k + k//4 + offset) % 4, offset varying with the link so that pairings decorrelate. A ray
     counts when it leaves the front of its receiver sample's surface and arrives at the front of
     its emitter sample's surface (cluster samples lie on member surfaces; a cluster emits from its
     power samples, see the refiner). Rays are weighted by the point-to-point
@@ -83,7 +81,7 @@ def visibility(h: Hierarchy, rays: RayScene, recv: np.ndarray, emit: np.ndarray,
     o, t, app, kern, es = kernels.build_rays(
         np.ascontiguousarray(recv, dtype=np.int64), np.ascontiguousarray(emit, dtype=np.int64),
         nd.samples[:n], nd.sample_n[:n], emission[0][:n], emission[1][:n], dirs, half,
-        n_rays, rays.epsilon_m, 4.0 * h.diagonal_m, nd.kind[:n], nd.verts[:n], nd.nverts[:n])
+        n_rays, rays.epsilon_m, 4.0 * h.diagonal_m)
     blocked = rays.occluded_where(o, t, app)
     return kernels.reduce_visibility(blocked, app, kern, es, n_rays)
 
