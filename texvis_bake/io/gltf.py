@@ -188,16 +188,16 @@ class _GltfReader:
         base = np.ones(3)
         metallic = 1.0
         texture, factor = None, None
+        cutout = self._cutout(m, pbr, name)
         if pbr is not None:
             if pbr.baseColorFactor is not None:
                 base = np.asarray(pbr.baseColorFactor[:3], dtype=np.float64)
             if pbr.baseColorTexture is not None:
                 if (pbr.baseColorTexture.texCoord or 0) == 0:
                     texture, factor = self._texture(pbr.baseColorTexture, name), base.copy()
-                cut = self._cutout(m, pbr, name)
-                if cut is not None and cut.present.size > 1:   # the colour of the solid texels only
+                if cutout is not None and cutout.present.size > 1:   # the colour of the solid texels only
                     base = base * texture_mean_rgb_where(self._image_file(pbr.baseColorTexture.index, name),
-                                                         cut.present, scene_file=self.path, element=name,
+                                                         cutout.present, scene_file=self.path, element=name,
                                                          colorspace="sRGB")
                 else:
                     base = base * self._texture_mean(pbr.baseColorTexture, name, "sRGB")
@@ -220,7 +220,6 @@ class _GltfReader:
                 exitance = np.asarray(kept, dtype=np.float64).reshape(3)
             except (TypeError, ValueError):
                 raise ReadError(self.path, "extras texvis:exitance_W_m2 is not 3 numbers", name) from None
-        cutout = self._cutout(m, pbr, name)
         keep = 1.0 - min(max(metallic, 0.0), 1.0)
         mid = self.builder.material(name, rho, exitance, cutout=cutout,
                                     albedo_texture=texture, albedo_factor=None if factor is None else factor * keep)

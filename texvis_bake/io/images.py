@@ -88,16 +88,24 @@ def encoded_png_bytes(pixels: np.ndarray) -> bytes:
         return f.read_bytes()
 
 
+def read_image_bytes(data: bytes, name: str = "image.png") -> np.ndarray:
+    """(h,w,c) float32 pixels of an encoded image held in memory (``name`` gives the format by
+    its suffix), as :func:`read_image` reads a file."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory(prefix="texvis-image-") as d:
+        f = Path(d) / (Path(name).name or "image.png")
+        f.write_bytes(data)
+        return read_image(f)
+
+
 def cutout_rgba(present: np.ndarray, texture_data: bytes | None = None, texture_name: str = "image.png") -> np.ndarray:
     """(h,w,4) uint8: an image's colour (8-bit as stored; white without one) with alpha 255
     where ``present`` (hp,wp) bool (nearest texel, resampled to the image's size), else 0."""
-    import tempfile
+    from .textures import nearest_resample
 
     if texture_data is not None:
-        with tempfile.TemporaryDirectory(prefix="texvis-png-") as d:
-            f = Path(d) / (Path(texture_name).name or "image.png")
-            f.write_bytes(texture_data)
-            img = read_image(f)
+        img = read_image_bytes(texture_data, texture_name)
         if img.shape[2] == 1:
             img = np.repeat(img, 3, axis=2)
         img = img[..., :3]
@@ -106,8 +114,5 @@ def cutout_rgba(present: np.ndarray, texture_data: bytes | None = None, texture_
         rgb = np.round(255.0 * np.clip(img, 0.0, 1.0)).astype(np.uint8)
     else:
         rgb = np.full(present.shape + (3,), 255, dtype=np.uint8)
-    h, w = rgb.shape[:2]
-    rows = np.minimum((np.arange(h) + 0.5) * present.shape[0] / h, present.shape[0] - 1).astype(int)
-    cols = np.minimum((np.arange(w) + 0.5) * present.shape[1] / w, present.shape[1] - 1).astype(int)
-    alpha = np.where(present[rows][:, cols], 255, 0).astype(np.uint8)
+    alpha = np.where(nearest_resample(present, *rgb.shape[:2]), 255, 0).astype(np.uint8)
     return np.concatenate([rgb, alpha[..., None]], axis=-1)

@@ -24,53 +24,10 @@ def linear_to_srgb(c: np.ndarray) -> np.ndarray:
     return np.where(c <= 0.0031308, 12.92 * c, 1.055 * c ** (1 / 2.4) - 0.055)
 
 
-@lru_cache(maxsize=256)
-def _mean_rgba(path: str, colorspace: str) -> tuple[float, float, float, float]:
-    import OpenImageIO as oiio
-
-    inp = oiio.ImageInput.open(path)
-    if inp is None:
-        raise ValueError(oiio.geterror() or "unreadable image")
-    try:
-        spec = inp.spec()
-        pixels = inp.read_image(0, 0, 0, spec.nchannels, "float")
-    finally:
-        inp.close()
-    if pixels is None:
-        raise ValueError("could not decode pixels")
-    px = np.asarray(pixels, dtype=np.float64).reshape(-1, spec.nchannels)
-    if spec.nchannels == 1:
-        rgb = np.repeat(px, 3, axis=1)
-    elif spec.nchannels == 2:  # grey + alpha
-        rgb = np.repeat(px[:, :1], 3, axis=1)
-    else:
-        rgb = px[:, :3]
-    alpha = px[:, 3] if spec.nchannels >= 4 else np.ones(len(px))
-    is_float = spec.format.basetype in (oiio.FLOAT, oiio.HALF, oiio.DOUBLE)
-    if colorspace == "sRGB" or (colorspace == "auto" and not is_float):
-        rgb = srgb_to_linear(rgb)
-    mean = rgb.mean(axis=0) if len(rgb) else np.zeros(3)
-    return float(mean[0]), float(mean[1]), float(mean[2]), float(alpha.mean() if len(alpha) else 1.0)
-
-
-def texture_mean_rgb(path: str | Path, *, scene_file: str | Path, element: str,
-                     colorspace: str = "auto") -> np.ndarray:
-    """Mean linear RGB (3,) of an image; 8-bit images are sRGB unless ``colorspace='raw'``.
-
-    Raises :class:`ReadError` naming ``scene_file`` and ``element`` when the image is missing or
-    unreadable (a missing texture would silently change the lighting).
-    """
-    p = Path(path)
-    if not p.is_file():
-        raise ReadError(scene_file, f"texture not found: {p}", element)
-    try:
-        return np.array(_mean_rgba(str(p.resolve()), colorspace)[:3])
-    except (ValueError, RuntimeError) as exc:
-        raise ReadError(scene_file, f"cannot read texture {p}: {exc}", element) from None
-
-
-@lru_cache(maxsize=64)
-def _channel(path: str, channel: str) -> np.ndarray:
+@lru_cache(maxsize=8)
+def _pixels(path: str) -> tuple[np.ndarray, bool]:
+    """((h,w,c) float32 pixels as stored, read-only; whether the file holds floats) of an image,
+    row 0 its top. The one reader of this module (a few recent images are kept)."""
     import OpenImageIO as oiio
 
     inp = oiio.ImageInput.open(path)
@@ -84,28 +41,72 @@ def _channel(path: str, channel: str) -> np.ndarray:
     if pixels is None:
         raise ValueError("could not decode pixels")
     px = np.asarray(pixels, dtype=np.float32).reshape(spec.height, spec.width, spec.nchannels)
-    n = spec.nchannels
+    px.setflags(write=False)
+    return px, spec.format.basetype in (oiio.FLOAT, oiio.HALF, oiio.DOUBLE)
+
+
+def _linear_rgb(px: np.ndarray, is_float: bool, colorspace: str) -> np.ndarray:
+    """(...,3) float64 linear RGB of pixels (...,c): grey (and grey + alpha) repeated; 8-bit
+    decoded from sRGB unless ``colorspace`` is 'raw'."""
+    rgb = np.repeat(px[..., :1], 3, axis=-1) if px.shape[-1] < 3 else px[..., :3]
+    rgb = rgb.astype(np.float64)
+    if colorspace == "sRGB" or (colorspace == "auto" and not is_float):
+        rgb = srgb_to_linear(rgb)
+    return rgb
+
+
+def nearest_resample(present: np.ndarray, h: int, w: int) -> np.ndarray:
+    """(h,w) of a (hp,wp) map read at the nearest texel of each of h x w texel centres."""
+    rows = np.minimum(((np.arange(h) + 0.5) * present.shape[0] / h).astype(int), present.shape[0] - 1)
+    cols = np.minimum(((np.arange(w) + 0.5) * present.shape[1] / w).astype(int), present.shape[1] - 1)
+    return present[rows][:, cols]
+
+
+@lru_cache(maxsize=256)
+def _mean_rgba(path: str, colorspace: str) -> tuple[float, float, float, float]:
+    px, is_float = _pixels(path)
+    px = px.reshape(-1, px.shape[-1])
+    rgb = _linear_rgb(px, is_float, colorspace)
+    alpha = px[:, 3] if px.shape[-1] >= 4 else np.ones(len(px))
+    mean = rgb.mean(axis=0) if len(rgb) else np.zeros(3)
+    return float(mean[0]), float(mean[1]), float(mean[2]), float(alpha.mean() if len(alpha) else 1.0)
+
+
+def _checked(path, scene_file, element, read):
+    """``read(resolved path string)`` with a missing or unreadable image as :class:`ReadError`."""
+    p = Path(path)
+    if not p.is_file():
+        raise ReadError(scene_file, f"texture not found: {p}", element)
+    try:
+        return read(str(p.resolve()))
+    except (ValueError, RuntimeError) as exc:
+        raise ReadError(scene_file, f"cannot read texture {p}: {exc}", element) from None
+
+
+def texture_mean_rgb(path: str | Path, *, scene_file: str | Path, element: str,
+                     colorspace: str = "auto") -> np.ndarray:
+    """Mean linear RGB (3,) of an image; 8-bit images are sRGB unless ``colorspace='raw'``.
+
+    Raises :class:`ReadError` naming ``scene_file`` and ``element`` when the image is missing or
+    unreadable (a missing texture would silently change the lighting).
+    """
+    return np.array(_checked(path, scene_file, element, lambda f: _mean_rgba(f, colorspace))[:3])
+
+
+def _channel(path: str, channel: str) -> np.ndarray:
+    px = _pixels(path)[0]
+    n = px.shape[-1]
     if channel == "a":
         # An image without alpha is opaque; grey + alpha keeps alpha second.
-        out = px[..., 3] if n >= 4 else (px[..., 1] if n == 2 else np.ones(px.shape[:2], np.float32))
-    else:
-        out = px[..., min({"r": 0, "g": 1, "b": 2}[channel], n - 1 if n != 2 else 0)]
-    out = np.ascontiguousarray(out)
-    out.setflags(write=False)
-    return out
+        return px[..., 3] if n >= 4 else (px[..., 1] if n == 2 else np.ones(px.shape[:2], np.float32))
+    return px[..., min({"r": 0, "g": 1, "b": 2}[channel], n - 1 if n != 2 else 0)]
 
 
 def texture_channel(path: str | Path, channel: str, *, scene_file: str | Path, element: str) -> np.ndarray:
     """(h,w) float32 one channel of an image as stored (alpha and opacity maps are linear):
     ``channel`` 'r', 'g', 'b' or 'a' (an image without alpha reads 1). Row 0 is the image's top.
     Raises :class:`ReadError` like :func:`texture_mean_rgb`."""
-    p = Path(path)
-    if not p.is_file():
-        raise ReadError(scene_file, f"texture not found: {p}", element)
-    try:
-        return _channel(str(p.resolve()), channel)
-    except (ValueError, RuntimeError) as exc:
-        raise ReadError(scene_file, f"cannot read texture {p}: {exc}", element) from None
+    return _checked(path, scene_file, element, lambda f: _channel(f, channel))
 
 
 def cutout_from_texture(path: str | Path, channel: str, threshold: float, *, scene_file: str | Path,
@@ -131,23 +132,9 @@ def texture_mean_rgb_where(path: str | Path, present: np.ndarray, *, scene_file:
     """Mean linear RGB (3,) of an image over the texels where ``present`` (h,w) bool (an alpha
     cut-out's map, resampled to the image by nearest texel) is True: the colour of the surface
     that exists. Falls back to the whole image's mean where nothing is present."""
-    import OpenImageIO as oiio
-
-    p = Path(path)
-    full = texture_mean_rgb(p, scene_file=scene_file, element=element, colorspace=colorspace)
+    full = texture_mean_rgb(path, scene_file=scene_file, element=element, colorspace=colorspace)
     if not present.any() or present.all():
         return full
-    inp = oiio.ImageInput.open(str(p.resolve()))
-    try:
-        spec = inp.spec()
-        px = np.asarray(inp.read_image(0, 0, 0, spec.nchannels, "float"), dtype=np.float64)
-    finally:
-        inp.close()
-    px = px.reshape(spec.height, spec.width, spec.nchannels)
-    rgb = np.repeat(px[..., :1], 3, axis=2) if spec.nchannels < 3 else px[..., :3]
-    if colorspace == "sRGB" or (colorspace == "auto" and spec.format.basetype not in (oiio.FLOAT, oiio.HALF, oiio.DOUBLE)):
-        rgb = srgb_to_linear(rgb)
-    rows = np.minimum(((np.arange(spec.height) + 0.5) * present.shape[0] / spec.height).astype(int), present.shape[0] - 1)
-    cols = np.minimum(((np.arange(spec.width) + 0.5) * present.shape[1] / spec.width).astype(int), present.shape[1] - 1)
-    where = present[rows][:, cols]
-    return rgb[where].mean(axis=0)
+    px, is_float = _checked(path, scene_file, element, _pixels)
+    rgb = _linear_rgb(px, is_float, colorspace)
+    return rgb[nearest_resample(present, *px.shape[:2])].mean(axis=0)

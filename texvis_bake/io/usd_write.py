@@ -166,12 +166,16 @@ def _cutout_input(stage, mat_path: str, surf, cutout, file: str | None) -> None:
     surf.CreateInput("opacityThreshold", Sdf.ValueTypeNames.Float).Set(0.5)
 
 
+def _material_leaf(name: str) -> str:
+    """The last part of a material's name (a prim path, or an element name)."""
+    return name.split("@")[0].rstrip("/").rsplit("/", 1)[-1] or "material"
+
+
 def cutout_file_names(asset) -> list[str | None]:
     """A file name per cut-out mask texture (None: no cut-out, or a constant one)."""
     out = []
     for name, c in zip(asset.material_names, asset.cutout or [None] * len(asset.material_names)):
-        leaf = name.split("@")[0].rstrip("/").rsplit("/", 1)[-1] or "material"
-        keep = "".join(ch if ch.isalnum() or ch in "-_" else "_" for ch in leaf)
+        keep = "".join(ch if ch.isalnum() or ch in "-_" else "_" for ch in _material_leaf(name))
         out.append(None if c is None or c.present.size == 1 else f"{keep}_{len(out)}_cutout.png")
     return out
 
@@ -187,8 +191,7 @@ def _materials(stage, asset, lightmap_file: str, texture_files: list[str | None]
     prim_path = _PrimPaths()
     out = []
     for m, name in enumerate(asset.material_names):
-        leaf = name.split("@")[0].rstrip("/").rsplit("/", 1)[-1] or "material"   # flat: Materials/<leaf>
-        full_path = prim_path(leaf.replace(":", "_"), "/texvis_baked/Materials")
+        full_path = prim_path(_material_leaf(name).replace(":", "_"), "/texvis_baked/Materials")   # flat
         full = UsdShade.Material.Define(stage, full_path)
         surf = UsdShade.Shader.Define(stage, f"{full_path}/Surface")
         surf.CreateIdAttr("UsdPreviewSurface")

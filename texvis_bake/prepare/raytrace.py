@@ -82,22 +82,26 @@ def _present(tri, u, v, tri_mask, corner_uv, texels, offset, width, height):
         m = tri_mask[t]
         if m < 0:
             continue
-        w = width[m]
-        h = height[m]
-        if w * h == 1:
-            out[i] = texels[offset[m]] != 0
-            continue
         b0 = 1.0 - u[i] - v[i]
         s = b0 * corner_uv[t, 0, 0] + u[i] * corner_uv[t, 1, 0] + v[i] * corner_uv[t, 2, 0]
         q = b0 * corner_uv[t, 0, 1] + u[i] * corner_uv[t, 1, 1] + v[i] * corner_uv[t, 2, 1]
-        if not (np.isfinite(s) and np.isfinite(q)):
-            continue
-        s -= np.floor(s)
-        q -= np.floor(q)
-        col = min(int(s * w), w - 1)
-        row = min(int((1.0 - q) * h), h - 1)
-        out[i] = texels[offset[m] + row * w + col] != 0
+        out[i] = mask_present(texels, offset[m], width[m], height[m], s, q)
     return out
+
+
+@njit(cache=True)
+def mask_present(texels, offset, w, h, s, q):
+    """Whether the w x h mask at ``offset`` of ``texels`` is present at ``st`` (s, q): the
+    nearest texel, repeated outside [0,1], row 0 at q = 1; no coordinates (NaN): present."""
+    if w * h == 1:
+        return texels[offset] != 0
+    if not (np.isfinite(s) and np.isfinite(q)):
+        return True
+    s -= np.floor(s)
+    q -= np.floor(q)
+    col = min(int(s * w), w - 1)
+    row = min(int((1.0 - q) * h), h - 1)
+    return texels[offset + row * w + col] != 0
 
 
 class RayScene:

@@ -9,7 +9,6 @@ metadata: USD ``texvis:lightmap`` on the ``*_lightmapped`` materials (the EXR, W
 """
 from __future__ import annotations
 
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -18,7 +17,7 @@ import numpy as np
 from ..config import LoadOptions
 from ..errors import ReadError
 from ..io import read_scene
-from ..io.images import read_image
+from ..io.images import read_image_bytes
 from ..io.textures import srgb_to_linear
 from ..scene import y_up_rotation
 
@@ -50,10 +49,7 @@ class PreviewScene:
 
 
 def _decode(data: bytes, name: str, colorspace: str) -> np.ndarray:
-    with tempfile.TemporaryDirectory(prefix="texvis-preview-") as d:
-        f = Path(d) / (Path(name).name or "image.png")
-        f.write_bytes(data)
-        img = read_image(f)
+    img = read_image_bytes(data, name)
     if img.shape[2] == 1:
         img = np.repeat(img, 3, axis=2)
     img = img[..., :3]

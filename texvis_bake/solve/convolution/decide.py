@@ -119,7 +119,8 @@ class CutoutBlockers:
         return cls(is_cut, ptr, scene.triangle_vertices()[tri], alpha)
 
     def of_patches(self, pids: np.ndarray) -> tuple[np.ndarray, BlockerAlpha]:
-        rows = np.concatenate([np.arange(self.ptr[p], self.ptr[p + 1]) for p in pids]) if len(pids) else np.zeros(0, np.int64)
+        lo, n = self.ptr[pids], self.ptr[pids + 1] - self.ptr[pids]
+        rows = np.repeat(lo - np.cumsum(n) + n, n) + np.arange(int(n.sum()))
         return self.verts[rows], self.alpha.take(rows)
 
 

@@ -12,14 +12,16 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from ...prepare.raytrace import mask_present
+
 SUPERSAMPLE = 4
 
 
 @njit(cache=True)
-def _raster(tris, values, nx, ny, ss, use_values):
-    out = np.zeros((nx, ny), dtype=np.float64)
-    # Supersamples only over the pixels the triangles' union of boxes touches (a blocker is
-    # often a small part of its padded image).
+def _union_box(tris, nx, ny):
+    """Pixel range (x0, x1, y0, y1), inclusive, of the union of the triangles' boxes within the
+    image (x1 < x0 when none is finite and inside): a blocker is often a small part of its
+    padded image, so supersamples are kept only there."""
     bx0, bx1, by0, by1 = nx, -1, ny, -1
     for t in range(tris.shape[0]):
         xs = (tris[t, 0, 0], tris[t, 1, 0], tris[t, 2, 0])
@@ -31,6 +33,25 @@ def _raster(tris, values, nx, ny, ss, use_values):
         bx1 = max(bx1, min(int(np.ceil(max(xs[0], xs[1], xs[2]))), nx - 1))
         by0 = min(by0, max(int(np.floor(min(ys[0], ys[1], ys[2]))), 0))
         by1 = max(by1, min(int(np.ceil(max(ys[0], ys[1], ys[2]))), ny - 1))
+    return bx0, bx1, by0, by1
+
+
+@njit(cache=True)
+def _box_average(sub, out, bx0, by0, ss):
+    """``out`` pixels from (bx0, by0) on: the mean of their ss x ss supersamples in ``sub``."""
+    for i in range(sub.shape[0] // ss):
+        for j in range(sub.shape[1] // ss):
+            c = 0.0
+            for a in range(ss):
+                for b in range(ss):
+                    c += sub[i * ss + a, j * ss + b]
+            out[bx0 + i, by0 + j] = c / (ss * ss)
+
+
+@njit(cache=True)
+def _raster(tris, values, nx, ny, ss, use_values):
+    out = np.zeros((nx, ny), dtype=np.float64)
+    bx0, bx1, by0, by1 = _union_box(tris, nx, ny)
     if bx1 < bx0 or by1 < by0:
         return out
     wx, wy = (bx1 - bx0 + 1) * ss, (by1 - by0 + 1) * ss
@@ -60,13 +81,7 @@ def _raster(tris, values, nx, ny, ss, use_values):
                 e2 = (x0 - x2) * (py - y2) - (y0 - y2) * (px - x2)
                 if e0 >= 0.0 and e1 >= 0.0 and e2 >= 0.0:
                     sub[sx - ox, sy - oy] = val
-    for i in range(bx1 - bx0 + 1):
-        for j in range(by1 - by0 + 1):
-            s = 0.0
-            for a in range(ss):
-                for b in range(ss):
-                    s += sub[i * ss + a, j * ss + b]
-            out[bx0 + i, by0 + j] = s / (ss * ss)
+    _box_average(sub, out, bx0, by0, ss)
     return out
 
 
@@ -92,17 +107,7 @@ def _raster_alpha(tris, uv, wts, mask, texels, offset, width, height, nx, ny, ss
     """:func:`_raster`'s coverage, a supersample counting where the triangle's alpha mask (nearest
     texel, repeated) is present at its perspective-correct texture coordinates."""
     out = np.zeros((nx, ny), dtype=np.float64)
-    bx0, bx1, by0, by1 = nx, -1, ny, -1
-    for t in range(tris.shape[0]):
-        xs = (tris[t, 0, 0], tris[t, 1, 0], tris[t, 2, 0])
-        ys = (tris[t, 0, 1], tris[t, 1, 1], tris[t, 2, 1])
-        if not (np.isfinite(xs[0]) and np.isfinite(xs[1]) and np.isfinite(xs[2])
-                and np.isfinite(ys[0]) and np.isfinite(ys[1]) and np.isfinite(ys[2])):
-            continue
-        bx0 = min(bx0, max(int(np.floor(min(xs[0], xs[1], xs[2]))), 0))
-        bx1 = max(bx1, min(int(np.ceil(max(xs[0], xs[1], xs[2]))), nx - 1))
-        by0 = min(by0, max(int(np.floor(min(ys[0], ys[1], ys[2]))), 0))
-        by1 = max(by1, min(int(np.ceil(max(ys[0], ys[1], ys[2]))), ny - 1))
+    bx0, bx1, by0, by1 = _union_box(tris, nx, ny)
     if bx1 < bx0 or by1 < by0:
         return out
     ox, oy = bx0 * ss, by0 * ss
@@ -143,21 +148,10 @@ def _raster_alpha(tris, uv, wts, mask, texels, offset, width, height, nx, ny, ss
                         q0, q1, q2 = q0 / qs, q1 / qs, q2 / qs
                     s = q0 * uv[t, 0, 0] + q1 * uv[t, 1, 0] + q2 * uv[t, 2, 0]
                     v = q0 * uv[t, 0, 1] + q1 * uv[t, 1, 1] + q2 * uv[t, 2, 1]
-                    if np.isfinite(s) and np.isfinite(v):
-                        s -= np.floor(s)
-                        v -= np.floor(v)
-                        col = min(int(s * w), w - 1)
-                        row = min(int((1.0 - v) * h), h - 1)
-                        if texels[offset[m] + row * w + col] == 0:
-                            continue
+                    if not mask_present(texels, offset[m], w, h, s, v):
+                        continue
                 sub[sx - ox, sy - oy] = 1
-    for i in range(bx1 - bx0 + 1):
-        for j in range(by1 - by0 + 1):
-            c = 0
-            for a in range(ss):
-                for b in range(ss):
-                    c += sub[i * ss + a, j * ss + b]
-            out[bx0 + i, by0 + j] = c / (ss * ss)
+    _box_average(sub, out, bx0, by0, ss)
     return out
 
 
