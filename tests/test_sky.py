@@ -181,3 +181,39 @@ def test_links_indirect_refuses_a_sky():
 
     with pytest.raises(ConfigError, match="DomeLight"):
         solve(prepare(_open_floor()), SolverConfig(quality="draft", indirect="links"))
+
+
+def test_cluster_visibility_of_a_distant_light_is_its_members_cos_weighted_mean():
+    """The visible share the refiner gives a cluster under a directional light (the sun and a
+    sky cell of the textured window room) is the area x cos weighted mean visibility of its
+    members, checked per cluster (the six largest) against 4096 independent random rays."""
+    from texvis_bake.prepare.hierarchy import CLUSTER
+    from texvis_bake.solve.links import cluster_distant_visibility
+
+    prepared = prepare(read_scene(SAMPLES / "window_room_sky.usda"))
+    h, dl, rays = prepared.hierarchy, prepared.directional, prepared.rays
+    nd, pt = h.nodes, h.patches
+    rng = np.random.default_rng(3)
+    clusters = np.nonzero(nd.kind[:nd.n] == CLUSTER)[0]
+    big = clusters[np.argsort(-(nd.patch_hi[clusters] - nd.patch_lo[clusters]))[:6]]
+    lights = [int(np.argmax(dl.irradiance.max(axis=1))), int(np.argsort(-dl.irradiance.max(axis=1))[5])]
+    for d in lights:
+        got = cluster_distant_visibility(h, rays, big, np.full(len(big), d), dl)
+        toward = -dl.direction[d]
+        for c, v in zip(big, got):
+            lo, hi = nd.patch_lo[c], nd.patch_hi[c]
+            w = pt.area[lo:hi] * np.clip(pt.normal[lo:hi] @ toward, 0.0, None)
+            if w.sum() <= 0:
+                assert v < 0
+                continue
+            p = lo + rng.choice(hi - lo, 4096, p=w / w.sum())
+            a, b = rng.random(4096), rng.random(4096)
+            flip = a + b > 1
+            a[flip], b[flip] = 1 - a[flip], 1 - b[flip]
+            v0 = pt.verts[p, 0]
+            x = v0 + a[:, None] * (pt.verts[p, 1] - v0) + b[:, None] * (pt.verts[p, 2] - v0)
+            quad = (pt.nverts[p] == 4) & (rng.random(4096) < 0.5)
+            x[quad] = (v0 + a[:, None] * (pt.verts[p, 2] - v0) + b[:, None] * (pt.verts[p, 3] - v0))[quad]
+            x += rays.epsilon_m * pt.normal[p]
+            seen = 1.0 - rays.occluded(x, x + toward * 4.0 * h.diagonal_m).mean()
+            assert abs(v - seen) < 0.06, f"cluster {c} light {d}: {v:.3f} vs {seen:.3f}"

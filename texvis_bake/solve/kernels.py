@@ -491,3 +491,81 @@ def refine_means(recv, emit, verts, nverts, normal, centre):
     for li in prange(L):
         out[li] = _fine_mean(recv[li], emit[li], verts, nverts, normal, centre)
     return out
+
+
+@njit(cache=True, parallel=True)
+def build_cluster_distant_rays(recv, light, patch_lo, patch_hi, verts, nverts, normal, area, dir_direction,
+                               dir_half_angle, n_rays, eps, far):
+    """Rays of links from directional lights ``light`` (L,) to clusters ``recv`` (L,): ``n_rays``
+    per link from points of the cluster's member patches drawn in proportion to area x cos
+    toward the light (systematic sampling of that measure, a hashed point in each patch drawn)
+    to directions stratified over the light's cone. Their unblocked share estimates the
+    cos-weighted mean visibility the cluster's members receive the light with, which is what
+    the push to the members by their normals spends. (origins, targets, applicable (L*n,);
+    False for every ray of a link none of whose members faces the light)."""
+    L = recv.shape[0]
+    n = L * n_rays
+    origins = np.empty((n, 3))
+    targets = np.empty((n, 3))
+    applicable = np.zeros(n, dtype=np.bool_)
+    for li in prange(L):
+        r = recv[li]
+        j = light[li]
+        d0, d1, d2 = -dir_direction[j, 0], -dir_direction[j, 1], -dir_direction[j, 2]
+        lo, hi = patch_lo[r], patch_hi[r]
+        total = 0.0
+        for p in range(lo, hi):
+            c = normal[p, 0] * d0 + normal[p, 1] * d1 + normal[p, 2] * d2
+            if c > 0.0:
+                total += area[p] * c
+        if total <= 0.0:
+            continue
+        if abs(d0) < 0.9:
+            ax, ay, az = 1.0, 0.0, 0.0
+        else:
+            ax, ay, az = 0.0, 1.0, 0.0
+        t1x, t1y, t1z = d1 * az - d2 * ay, d2 * ax - d0 * az, d0 * ay - d1 * ax
+        ln = math.sqrt(t1x * t1x + t1y * t1y + t1z * t1z)
+        t1x, t1y, t1z = t1x / ln, t1y / ln, t1z / ln
+        t2x, t2y, t2z = d1 * t1z - d2 * t1y, d2 * t1x - d0 * t1z, d0 * t1y - d1 * t1x
+        h = (r * 2654435761 + j * 40503) % 1000003
+        start = (h % 9973) / 9973.0
+        acc = 0.0
+        p = lo
+        for k in range(n_rays):
+            target = (k + start) / n_rays * total
+            while p < hi - 1:
+                c = normal[p, 0] * d0 + normal[p, 1] * d1 + normal[p, 2] * d2
+                w = area[p] * c if c > 0.0 else 0.0
+                if acc + w >= target and w > 0.0:
+                    break
+                acc += w
+                p += 1
+            # A hashed point of patch p (uniform over its triangle, or the quad's two halves).
+            u1 = ((h + k * 7919) % 10007) / 10007.0
+            u2 = ((h * 3 + k * 104729) % 10009) / 10009.0
+            v0 = verts[p, 0]
+            if nverts[p] == 4 and u1 >= 0.5:
+                va, vb = verts[p, 2], verts[p, 3]
+                u1 = 2.0 * u1 - 1.0
+            else:
+                va, vb = verts[p, 1], verts[p, 2]
+                u1 = 2.0 * u1 if nverts[p] == 4 else u1
+            su = math.sqrt(u1)
+            a, b = 1.0 - su, su * (1.0 - u2)
+            i = li * n_rays + k
+            for c3 in range(3):
+                origins[i, c3] = (a * v0[c3] + b * va[c3] + (1.0 - a - b) * vb[c3]) + eps * normal[p, c3]
+            ring = (k * 5 + h) % n_rays
+            ct = 1.0 - (ring + 0.5) / n_rays * (1.0 - math.cos(dir_half_angle[j]))
+            st = math.sqrt(max(0.0, 1.0 - ct * ct))
+            ph = k * 2.399963229728653 + (h % 4096) * (2 * PI / 4096)
+            px, py = st * math.cos(ph), st * math.sin(ph)
+            wx = ct * d0 + px * t1x + py * t2x
+            wy = ct * d1 + px * t1y + py * t2y
+            wz = ct * d2 + px * t1z + py * t2z
+            targets[i, 0] = origins[i, 0] + wx * far
+            targets[i, 1] = origins[i, 1] + wy * far
+            targets[i, 2] = origins[i, 2] + wz * far
+            applicable[i] = wx * normal[p, 0] + wy * normal[p, 1] + wz * normal[p, 2] > 0.0
+    return origins, targets, applicable

@@ -106,3 +106,30 @@ def fine_means(h: Hierarchy, recv: np.ndarray, emit: np.ndarray) -> np.ndarray:
     return kernels.refine_means(np.ascontiguousarray(recv, dtype=np.int64),
                                 np.ascontiguousarray(emit, dtype=np.int64),
                                 nd.verts[:n], nd.nverts[:n], nd.normal[:n], nd.centre[:n])
+
+
+#: Rays per link from a directional light to a cluster (see :func:`cluster_distant_visibility`).
+CLUSTER_DISTANT_RAYS = 64
+
+
+def cluster_distant_visibility(h: Hierarchy, rays: RayScene, recv: np.ndarray, light: np.ndarray,
+                               dirl: Directional, n_rays: int = CLUSTER_DISTANT_RAYS) -> np.ndarray:
+    """(L,) visible share of directional lights ``light`` at clusters ``recv``, from points of
+    their member patches drawn by area x cos toward the light (-1: no member faces it).
+
+    A cluster's four fixed samples stand for all of its members: under a sky seen through a
+    window one sample in the sunlit patch of a floor made the whole room's upward faces take a
+    quarter of the window's light. The members' own area-weighted visibility is what the push
+    to them by their normals spends, so the cluster's link carries the power that reaches it."""
+    nd = h.nodes
+    pt = h.patches
+    o, t, app = kernels.build_cluster_distant_rays(
+        np.ascontiguousarray(recv, dtype=np.int64), np.ascontiguousarray(light, dtype=np.int64),
+        nd.patch_lo, nd.patch_hi, pt.verts, pt.nverts, pt.normal, pt.area,
+        np.ascontiguousarray(dirl.direction, dtype=np.float64), np.ascontiguousarray(dirl.half_angle, dtype=np.float64),
+        n_rays, rays.epsilon_m, 4.0 * h.diagonal_m)
+    blocked = rays.occluded_where(o, t, app)
+    app = app.reshape(-1, n_rays)
+    seen = (app & ~blocked.reshape(-1, n_rays)).sum(axis=1)
+    cast = app.sum(axis=1)
+    return np.where(cast > 0, seen / np.maximum(cast, 1), -1.0)

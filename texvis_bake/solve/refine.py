@@ -15,7 +15,9 @@ and pairs to subdivide, and the children pairs form the next frontier. Accept ru
 5. the error bound rho_R * (B_S G + F_hi (B_S^max - B_S^min)) is at most ``eps_max``, with
    G = F_dev (how far the receiver's interpolated field can be off) when visibility is proven
    (shaft culling) and G = F_hi otherwise (any part may be lit or not): accepted; if all its rays
-   were blocked, even after trying all 16 pairings of the end samples, dropped;
+   were blocked, even after trying all 16 pairings of the end samples, dropped; a cluster that
+   sees a directional light in part (its visibility from 64 points of its members drawn by area
+   x cos, :func:`.links.cluster_distant_visibility`) is split instead;
 6. otherwise a side is subdivided: the receiver when it is the larger or, for a proven-visible
    element pair, when its field is the problem (the exact form factor already integrates the
    emitter); else the emitter. If neither side can be split (elements below ``area_min``) the
@@ -33,7 +35,7 @@ from ..prepare.lights import Directional
 from ..prepare.raytrace import RayScene
 from .convolution.decide import R_ENERGY
 from .kernels import source_terms
-from .links import (VIS_DEFERRED, VIS_FULL, VIS_NONE, VIS_PARTIAL, blocker_candidates_for,
+from .links import (VIS_DEFERRED, VIS_FULL, VIS_NONE, VIS_PARTIAL, blocker_candidates_for, cluster_distant_visibility,
                     fine_means, geometric_terms, visibility)
 
 BATCH = 200_000
@@ -335,6 +337,11 @@ class Refiner:
             st.smooth_shadow_stops += int(stop.sum())
         occluded = vis == VIS_NONE
         good = need_v & ((err <= thr.eps_max) | low | stop) & ~conv & ~(unknown & self.splittable(r))
+        # A cluster that sees a directional light in part is opened, whatever the bound says:
+        # its push to the members by their normals would light the unseen ones (a room's whole
+        # floor from the sky through its window, the outer faces of its walls inside it).
+        good &= ~((e < 0) & (nd.kind[r] == CLUSTER) & self.splittable(r) & ~low & (v > 0) & (v < 1)
+                  & (vis != VIS_FULL))
         st.dropped_occluded += int((good & occluded).sum())
         accept = dark | (good & ~occluded)
         split = need_v & ~good & ~conv
@@ -395,6 +402,11 @@ class Refiner:
         all get through still leave the state partial (only shafts prove visibility); V is
         taken as 1 where no ray applied (``unknown``: no receiver sample faces the emitter)."""
         v, vs, ww = visibility(self.h, self.rays, r, e, self.dirl, n_rays, self.emission())
+        cl = (e < 0) & (self.h.nodes.kind[r] == CLUSTER)
+        if np.any(cl):
+            vc = cluster_distant_visibility(self.h, self.rays, r[cl], -e[cl] - 1, self.dirl)
+            v[cl] = vc
+            vs[cl] = np.where(vc == 0, VIS_NONE, VIS_PARTIAL)
         unknown = v < 0
         v[unknown] = 1.0
         return v, np.where(vs == VIS_FULL, VIS_PARTIAL, vs).astype(np.int8), ww, unknown
