@@ -53,6 +53,18 @@ def build_parser() -> argparse.ArgumentParser:
     _add_params(b, LoadOptions, "scene loading")
     _add_params(b, SolverConfig, "solver (SI units; 'auto' defaults scale with the scene)")
     _add_params(b, LightmapOptions, "lightmap atlas")
+    rn = sub.add_parser("run", help="bake every scene of a batch pipeline file that is not up to date",
+                        description="Bake the scenes of a batch pipeline file (scenes = [globs], output = "
+                        "\"baked/{stem}.usdc\", shared [bake]/[load]/[solver], [[jobs]] overrides; see "
+                        "docs/pipelines.md). A scene whose outputs were made from the same inputs, parameters "
+                        "and version is skipped. Exit code 0: nothing failed; 2: an input was bad; 1: a bake failed.")
+    rn.add_argument("pipeline", help="the batch pipeline file (TOML)")
+    rn.add_argument("--force", action="store_true", help="bake every scene, up to date or not")
+    rn.add_argument("--jobs", type=int, default=1, metavar="N",
+                    help="bake N scenes at once in local processes, or on N LocalCluster workers with --scheduler local "
+                    "(default 1: one at a time, each using every core)")
+    rn.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                    help="run on Dask: tcp://HOST:PORT of a running scheduler, or 'local' for a LocalCluster")
     bench = sub.add_parser("bench", help="benchmarks (printed tables, not timed tests)")
     pv = sub.add_parser("preview", help="render a lightmapped USD/glTF output to a PNG (headless OpenGL)")
     pv.add_argument("asset", help="a texvis-bake output (.usda/.usdc/.usdz, .gltf/.glb)")
@@ -81,7 +93,7 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--reference-samples", type=int, default=1024, help="paths per reference point (default 1024)")
     sw.add_argument("--methods", default="convolution,plain", help="convolution, plain or both (default)")
     sw.add_argument("--overwrite", action="store_true", help="replace existing sweep files")
-    bench.add_argument("name", choices=["solve", "conv-link", "shadows", "atlas", "scenes"],
+    bench.add_argument("name", choices=["solve", "conv-link", "shadows", "atlas", "scenes", "batch"],
                        help="solve: scaling on generated rooms; conv-link: one 256^2 convolution link; "
                             "shadows: office with/without convolution links against a reference; "
                             "atlas: lightmap atlas + texels + files, cold and cached "
@@ -99,7 +111,8 @@ def build_parser() -> argparse.ArgumentParser:
                        "on, off, or on,off to bake each scene both ways side by side")
     bench.add_argument("-o", "--output", default=None, help="scenes: output directory (default out/bench_scenes)")
     bench.add_argument("--sizes", default=None, help="polygon counts (solve; default "
-                       "1000,4000,16000,64000) or triangle counts (atlas; default 20000,70000)")
+                       "1000,4000,16000,64000), triangle counts (atlas; default 20000,70000) or room polygon counts "
+                       "(batch; default 8 from 1000 to 16000)")
     bench.add_argument("--repeat", type=int, default=1, help="runs per size (median reported)")
     return p
 
@@ -165,6 +178,17 @@ def main(argv: list[str] | None = None) -> int:
                 for w in r.get("lightmap", {}).get("warnings", []):
                     print(f"texvis-bake: warning: {w}", file=sys.stderr)
             return 0
+        if args.command == "run":
+            from .batch.run import print_summary, run_batch
+
+            if args.jobs < 1:
+                raise TexvisError(f"--jobs {args.jobs}: must be at least 1")
+            if args.jobs > 1 and args.scheduler and args.scheduler != "local":
+                raise TexvisError("--jobs with --scheduler ADDRESS: the cluster's workers decide (--jobs sets "
+                                  "the workers of --scheduler local only)")
+            summary = run_batch(args.pipeline, jobs=args.jobs, scheduler=args.scheduler, force=args.force)
+            print_summary(summary)
+            return summary.exit_code
         if args.command == "warmup":
             import time
 
@@ -204,6 +228,10 @@ def main(argv: list[str] | None = None) -> int:
 
                 return scenes.main(args.paths, args.output, args.quality, args.scaling, args.mitsuba_spp,
                                    not args.no_mitsuba, args.indirect, args.final_gather)
+            if args.name == "batch":
+                from .bench import batch
+
+                return batch.main([int(s) for s in args.sizes.split(",")] if args.sizes else None)
             if args.name == "atlas":
                 from .bench import atlas
 

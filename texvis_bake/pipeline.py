@@ -45,10 +45,12 @@ def _lightmap_paths(job: BakeJob, out: Path) -> tuple[Path, bool]:
     return out.parent / f"{out.stem}_lightmap.exr", True
 
 
-def run_bake(job: BakeJob, progress: Progress | None = None, scene=None) -> BakeResult:
+def run_bake(job: BakeJob, progress: Progress | None = None, scene=None, provenance: dict | None = None) -> BakeResult:
     """Run one bake job; raises TexvisError subclasses on bad input or output. ``scene``: an
     already loaded :class:`~texvis_bake.scene.Scene` to bake instead of reading ``job.scene``
-    (which still names the input in the report; used by the benchmarks for decimated scenes)."""
+    (which still names the input in the report; used by the benchmarks for decimated scenes).
+    ``provenance``: recorded as the report's ``batch`` section (the batch runner's bake key and
+    input hashes)."""
     progress = progress or Progress(False)
     if not job.scene:
         raise ConfigError("no scene given")
@@ -127,6 +129,8 @@ def run_bake(job: BakeJob, progress: Progress | None = None, scene=None) -> Bake
                               times=times, output=str(out))
         if lightmap_info is not None:
             report["lightmap"] = lightmap_info
+        if provenance is not None:
+            report["batch"] = provenance
         if job.report:
             write_report(job.report, report, overwrite=job.overwrite)
     except BaseException:
