@@ -318,6 +318,8 @@ class Refiner:
         err = self.error(cand, rho)
         unsplittable = ~self.splittable(r) & ~self.splittable(e)
         recheck = cast & ((err <= thr.eps_max) | unsplittable) & ~low
+        # Directional light at clusters already has 64 rays from its members (the same ones again).
+        recheck &= ~((e < 0) & (nd.kind[r] == CLUSTER))
         if np.any(recheck) and thr.n_rays < 16:
             v[recheck], vis[recheck], ew[recheck], _ = self._sampled(r[recheck], e[recheck], 16)
             cand = Links(r, e, f.astype(np.float32), f_dev.astype(np.float32), f_hi.astype(np.float32),
