@@ -173,3 +173,24 @@ def test_dask_cluster_gives_the_same_bytes_and_survives_a_killed_worker(serial, 
     assert summary.exit_code == 0, summary.outcomes
     assert _outputs(root / "baked") == first
     assert not [p.name for p in (root / "baked").iterdir() if p.name.startswith(".")]
+
+
+def test_bake_key_follows_sublayers_and_textures_of_a_layer_stack(tmp_path):
+    """A shot layer over a set layer that holds the card and its alpha texture: the key lists
+    all three files and changes when the sublayer (not the file named in the pipeline) changes."""
+    from texvis_bake.batch.inputs import bake_key, dependencies
+    from texvis_bake.config import BakeJob, SolverConfig
+
+    write_rgba_png(tmp_path / "a.png", _alpha(1))
+    write_card_usd(tmp_path / "set.usda", texture="a.png", light=True)
+    (tmp_path / "shot.usda").write_text('#usda 1.0\n(\n    subLayers = [@./set.usda@]\n    metersPerUnit = 1\n'
+                                        '    upAxis = "Y"\n)\n', encoding="utf-8")
+    files, missing = dependencies(tmp_path / "shot.usda")
+    assert [f.name for f in files] == ["shot.usda", "set.usda", "a.png"] and missing == []
+    job = BakeJob(scene=str(tmp_path / "shot.usda"), output=str(tmp_path / "out.usda"))
+    before, record = bake_key(job)
+    assert set(record["inputs"]) == {"shot.usda", "set.usda", "a.png"}
+    (tmp_path / "set.usda").write_text((tmp_path / "set.usda").read_text() + "\n", encoding="utf-8")
+    assert bake_key(job)[0] != before
+    # Thread counts do not change the bytes, so not the key either.
+    assert bake_key(BakeJob(scene=job.scene, output=job.output, solver=SolverConfig(threads=1)))[0] == bake_key(job)[0]
