@@ -68,20 +68,18 @@ def run_batch(path: str | Path, *, jobs: int = 1, scheduler: str | None = None, 
     t0 = time.perf_counter()
     out = out or sys.stdout
     pipeline = load_batch(path)
-    summary = RunSummary()
+    n = len(pipeline.tasks)
+    outcomes: dict[int, JobOutcome] = {}
     todo = []
-    keys: dict[int, tuple[str, dict]] = {}
     for i, task in enumerate(pipeline.tasks):
         job = task.job
         key, rec = bake_key(job)
-        keys[i] = (key, rec)
         if not force and manifest.up_to_date(job.output, key):
-            summary.outcomes.append(JobOutcome(job.scene, job.output, SKIPPED))
-            print(f"[{len(summary.outcomes)}/{len(pipeline.tasks)}] skipped  {_short(job.scene)} "
-                  f"(up to date: {key[:12]})", file=out, flush=True)
+            outcomes[i] = JobOutcome(job.scene, job.output, SKIPPED)
+            print(f"[{len(outcomes)}/{n}] skipped  {_short(job.scene)} (up to date: {key[:12]})", file=out, flush=True)
             continue
         todo.append((i, job, {"key": key, **rec}))
-    by_index = {i: task for i, task in enumerate(pipeline.tasks)}
+    provenance = {i: prov for i, _, prov in todo}
     own_client = None
     if todo:
         if client is None and scheduler:
@@ -96,26 +94,26 @@ def run_batch(path: str | Path, *, jobs: int = 1, scheduler: str | None = None, 
             results = run_serial(todo)
         try:
             for i, res in results:
-                job = by_index[i].job
+                job = pipeline.tasks[i].job
                 outp = Path(job.output)
                 if res["status"] == BAKED:
-                    key, rec = keys[i]
-                    manifest.record(outp, key, {"scene": job.scene, **{k: rec[k] for k in ("texvis_bake", "inputs")},
-                                                "seconds": round(res["seconds"], 3)}, res["files"])
+                    prov = provenance[i]
+                    manifest.record(outp, prov["key"], {"scene": job.scene, "texvis_bake": prov["texvis_bake"],
+                                                        "inputs": prov["inputs"], "seconds": round(res["seconds"], 3)},
+                                    res["files"])
                 remove_stale_temporaries(outp)
-                o = JobOutcome(job.scene, job.output, res["status"], res["seconds"], res["error"], res["worker"])
-                summary.outcomes.append(o)
+                o = outcomes[i] = JobOutcome(job.scene, job.output, res["status"], res["seconds"], res["error"],
+                                             res["worker"])
                 tail = f"  {o.error}" if o.error else ""
-                print(f"[{len(summary.outcomes)}/{len(pipeline.tasks)}] {o.status:8s} {_short(job.scene)} "
-                      f"-> {_short(job.output)} {o.seconds:.1f} s{tail}", file=out, flush=True)
+                print(f"[{len(outcomes)}/{n}] {o.status:8s} {_short(job.scene)} -> {_short(job.output)} "
+                      f"{o.seconds:.1f} s{tail}", file=out, flush=True)
         finally:
             if own_client is not None:
                 cluster = getattr(own_client, "cluster", None)
                 own_client.close()
                 if cluster is not None:
                     cluster.close()
-    order = {p.job.output: n for n, p in enumerate(pipeline.tasks)}
-    summary.outcomes.sort(key=lambda o: order[o.output])
+    summary = RunSummary([outcomes[i] for i in sorted(outcomes)])
     summary.seconds = time.perf_counter() - t0
     return summary
 

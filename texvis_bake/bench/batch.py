@@ -30,8 +30,7 @@ def write_obj(scene, path: Path) -> Path:
             f.write(f"newmtl m{i}\nKd {kd[0]:.6g} {kd[1]:.6g} {kd[2]:.6g}\nKe {ke[0]:.6g} {ke[1]:.6g} {ke[2]:.6g}\n")
     with open(path, "w", encoding="utf-8") as f:
         f.write(f"mtllib {mtl.name}\n")
-        for p in scene.positions:
-            f.write(f"v {p[0]:.6f} {p[1]:.6f} {p[2]:.6f}\n")
+        np.savetxt(f, scene.positions, fmt="v %.6f %.6f %.6f")
         for o, name in enumerate(scene.object_names):
             tris = np.nonzero(scene.tri_object == o)[0]
             if len(tris) == 0:
@@ -39,9 +38,7 @@ def write_obj(scene, path: Path) -> Path:
             f.write(f"o {name.strip('/').replace('/', '_') or f'object{o}'}\n")
             for m in np.unique(scene.tri_material[tris]):
                 f.write(f"usemtl m{m}\n")
-                for t in tris[scene.tri_material[tris] == m]:
-                    a, b, c = scene.triangles[t] + 1
-                    f.write(f"f {a} {b} {c}\n")
+                np.savetxt(f, scene.triangles[tris[scene.tri_material[tris] == m]] + 1, fmt="f %d %d %d")
     return path
 
 

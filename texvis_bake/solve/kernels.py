@@ -10,6 +10,7 @@ import math
 import numpy as np
 from numba import njit, prange
 
+from ..prepare.raytrace import tangent_frame
 from .formfactor import point_polygon
 
 CLUSTER = 1
@@ -338,6 +339,16 @@ def geometric_terms(recv, emit, kind, verts, nverts, normal, centre, lo, hi, are
     return f, f_dev, f_hi, shape, curved
 
 
+@njit(cache=True)
+def cone_direction(d0, d1, d2, t1x, t1y, t1z, t2x, t2y, t2z, ring, n_rays, half_angle, phase):
+    """Unit direction of ray ``ring`` of ``n_rays`` stratified over the cone of ``half_angle``
+    around (d0, d1, d2) (equal-area rings, the turn ``phase``), in the frame (t1, t2, d)."""
+    ct = 1.0 - (ring + 0.5) / n_rays * (1.0 - math.cos(half_angle))
+    st = math.sqrt(max(0.0, 1.0 - ct * ct))
+    px, py = st * math.cos(phase), st * math.sin(phase)
+    return ct * d0 + px * t1x + py * t2x, ct * d1 + px * t1y + py * t2y, ct * d2 + px * t1z + py * t2z
+
+
 @njit(cache=True, parallel=True)
 def build_rays(recv, emit, samples, sample_n, emit_samples, emit_sample_n, dir_direction,
                dir_half_angle, n_rays, eps, far):
@@ -377,34 +388,13 @@ def build_rays(recv, emit, samples, sample_n, emit_samples, emit_sample_n, dir_d
                     kern[i] = cr * ce / (d2 * d2)
             else:
                 j = -e - 1
-                d0 = -dir_direction[j, 0]
-                d1 = -dir_direction[j, 1]
-                d2_ = -dir_direction[j, 2]
-                # Tangent frame for the cone jitter.
-                if abs(d0) < 0.9:
-                    ax, ay, az = 1.0, 0.0, 0.0
-                else:
-                    ax, ay, az = 0.0, 1.0, 0.0
-                t1x = d1 * az - d2_ * ay
-                t1y = d2_ * ax - d0 * az
-                t1z = d0 * ay - d1 * ax
-                ln = math.sqrt(t1x * t1x + t1y * t1y + t1z * t1z)
-                t1x /= ln
-                t1y /= ln
-                t1z /= ln
-                t2x = d1 * t1z - d2_ * t1y
-                t2y = d2_ * t1x - d0 * t1z
-                t2z = d0 * t1y - d1 * t1x
+                d0, d1, d2_ = -dir_direction[j, 0], -dir_direction[j, 1], -dir_direction[j, 2]
+                t1x, t1y, t1z, t2x, t2y, t2z = tangent_frame(d0, d1, d2_)
                 # Stratified over the cone's solid angle (equal-area rings, golden-angle turns
                 # from a per-link start): n_rays rays cover the whole cone, not its middle.
-                ring = (k + r * 5 + j * 3) % n_rays
-                ct = 1.0 - (ring + 0.5) / n_rays * (1.0 - math.cos(dir_half_angle[j]))
-                st = math.sqrt(max(0.0, 1.0 - ct * ct))
                 ph = (k * 2.399963229728653 + ((r * 2654435761 + j * 40503) % 4096) * (2 * PI / 4096))
-                px, py = st * math.cos(ph), st * math.sin(ph)
-                wx = ct * d0 + px * t1x + py * t2x
-                wy = ct * d1 + px * t1y + py * t2y
-                wz = ct * d2_ + px * t1z + py * t2z
+                wx, wy, wz = cone_direction(d0, d1, d2_, t1x, t1y, t1z, t2x, t2y, t2z, (k + r * 5 + j * 3) % n_rays,
+                                            n_rays, dir_half_angle[j], ph)
                 targets[i, 0] = origins[i, 0] + wx * far
                 targets[i, 1] = origins[i, 1] + wy * far
                 targets[i, 2] = origins[i, 2] + wz * far
@@ -520,14 +510,7 @@ def build_cluster_distant_rays(recv, light, patch_lo, patch_hi, verts, nverts, n
                 total += area[p] * c
         if total <= 0.0:
             continue
-        if abs(d0) < 0.9:
-            ax, ay, az = 1.0, 0.0, 0.0
-        else:
-            ax, ay, az = 0.0, 1.0, 0.0
-        t1x, t1y, t1z = d1 * az - d2 * ay, d2 * ax - d0 * az, d0 * ay - d1 * ax
-        ln = math.sqrt(t1x * t1x + t1y * t1y + t1z * t1z)
-        t1x, t1y, t1z = t1x / ln, t1y / ln, t1z / ln
-        t2x, t2y, t2z = d1 * t1z - d2 * t1y, d2 * t1x - d0 * t1z, d0 * t1y - d1 * t1x
+        t1x, t1y, t1z, t2x, t2y, t2z = tangent_frame(d0, d1, d2)
         h = (r * 2654435761 + j * 40503) % 1000003
         start = (h % 9973) / 9973.0
         acc = 0.0
@@ -556,14 +539,9 @@ def build_cluster_distant_rays(recv, light, patch_lo, patch_hi, verts, nverts, n
             i = li * n_rays + k
             for c3 in range(3):
                 origins[i, c3] = (a * v0[c3] + b * va[c3] + (1.0 - a - b) * vb[c3]) + eps * normal[p, c3]
-            ring = (k * 5 + h) % n_rays
-            ct = 1.0 - (ring + 0.5) / n_rays * (1.0 - math.cos(dir_half_angle[j]))
-            st = math.sqrt(max(0.0, 1.0 - ct * ct))
             ph = k * 2.399963229728653 + (h % 4096) * (2 * PI / 4096)
-            px, py = st * math.cos(ph), st * math.sin(ph)
-            wx = ct * d0 + px * t1x + py * t2x
-            wy = ct * d1 + px * t1y + py * t2y
-            wz = ct * d2 + px * t1z + py * t2z
+            wx, wy, wz = cone_direction(d0, d1, d2, t1x, t1y, t1z, t2x, t2y, t2z, (k * 5 + h) % n_rays, n_rays,
+                                        dir_half_angle[j], ph)
             targets[i, 0] = origins[i, 0] + wx * far
             targets[i, 1] = origins[i, 1] + wy * far
             targets[i, 2] = origins[i, 2] + wz * far

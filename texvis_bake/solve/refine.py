@@ -317,9 +317,9 @@ class Refiner:
         # dropping on 4 blocked rays would leave the visibility of a small opening to chance.
         err = self.error(cand, rho)
         unsplittable = ~self.splittable(r) & ~self.splittable(e)
-        recheck = cast & ((err <= thr.eps_max) | unsplittable) & ~low
+        distant_cluster = (e < 0) & (nd.kind[r] == CLUSTER)
         # Directional light at clusters already has 64 rays from its members (the same ones again).
-        recheck &= ~((e < 0) & (nd.kind[r] == CLUSTER))
+        recheck = cast & ((err <= thr.eps_max) | unsplittable) & ~low & ~distant_cluster
         if np.any(recheck) and thr.n_rays < 16:
             v[recheck], vis[recheck], ew[recheck], _ = self._sampled(r[recheck], e[recheck], 16)
             cand = Links(r, e, f.astype(np.float32), f_dev.astype(np.float32), f_hi.astype(np.float32),
@@ -342,8 +342,7 @@ class Refiner:
         # A cluster that sees a directional light in part is opened, whatever the bound says:
         # its push to the members by their normals would light the unseen ones (a room's whole
         # floor from the sky through its window, the outer faces of its walls inside it).
-        good &= ~((e < 0) & (nd.kind[r] == CLUSTER) & self.splittable(r) & ~low & (v > 0) & (v < 1)
-                  & (vis != VIS_FULL))
+        good &= ~(distant_cluster & self.splittable(r) & ~low & (v > 0) & (v < 1) & (vis != VIS_FULL))
         st.dropped_occluded += int((good & occluded).sum())
         accept = dark | (good & ~occluded)
         split = need_v & ~good & ~conv
