@@ -257,14 +257,14 @@ def test_constant_dome_light(tmp_path):
 
 def test_textured_dome_light_is_oriented_as_the_solver_reads_it(tmp_path):
     """A map bright toward its own +Z, the dome turned 60 degrees about X: Mitsuba's envmap and
-    the scene's sky (texel quadrature) give the floor the same irradiance."""
+    the scene's sky (a fine quadrature of its reading) give the floor the same irradiance."""
     from pxr import Gf, Sdf, UsdGeom, UsdLux
 
     from texvis_bake.io import read_scene
     from texvis_bake.io.images import write_exr
-    from texvis_bake.scene import latlong_directions
+    from texvis_bake.scene import latlong_directions, latlong_pixel_directions, latlong_solid_angles
 
-    d = latlong_directions(64, 128)
+    d = latlong_pixel_directions(64, 128)
     rad = np.where((d[..., 2] > 0.5)[..., None], 2.0, 0.2) * np.ones(3)
     write_exr(tmp_path / "sky.exr", rad)
 
@@ -276,7 +276,7 @@ def test_textured_dome_light_is_oriented_as_the_solver_reads_it(tmp_path):
 
     path = _stage(tmp_path / "s.usda", add)
     sky = read_scene(path).skies[0]
-    up = sky.directions_world()[..., 1]
-    expect = float(((sky.radiance_w_m2_sr[..., 1]) * sky.texel_solid_angles() * np.maximum(up, 0)).sum())
+    up = (latlong_directions(256, 512) @ sky.world_from_sky.T)[..., 1]
+    expect = float((sky.grid(256)[..., 1] * latlong_solid_angles(256, 512) * np.maximum(up, 0)).sum())
     assert expect > 1.5 * math.pi * 0.2 * 1.2        # the bright cap is turned toward the floor
     assert _floor_irradiance(path, spp=512) == pytest.approx(expect, rel=0.03)

@@ -15,7 +15,7 @@ from texvis_bake.io.images import write_exr
 from texvis_bake.prepare import prepare
 from texvis_bake.prepare.sky import sky_sources
 from texvis_bake.reference import ReferenceEstimator, sample_surface_points
-from texvis_bake.scene import SceneBuilder, latlong_directions
+from texvis_bake.scene import SceneBuilder, latlong_directions, latlong_pixel_directions, latlong_solid_angles
 from texvis_bake.solve.solver import solve
 
 RHO = 0.5
@@ -76,7 +76,7 @@ def test_sky_sources_keep_the_power_and_find_the_sun():
     """The cones of a textured sky carry its irradiance on any plane (within 1 %), and a bright
     spot becomes a sun source pointing away from its direction."""
     h = 64
-    d = latlong_directions(h, 2 * h)
+    d = latlong_pixel_directions(h, 2 * h)
     sun_dir = np.array([0.3, 0.6, -0.74])
     sun_dir /= np.linalg.norm(sun_dir)
     rad = np.where((d[..., 1:2] > 0), 1.0 + d[..., 1:2], 0.2) * np.array([1.0, 0.9, 0.8])
@@ -87,7 +87,8 @@ def test_sky_sources_keep_the_power_and_find_the_sun():
     src = sky_sources([sky])
     assert src.is_sun.sum() == 1
     assert np.degrees(np.arccos(-src.direction[src.is_sun][0] @ sun_dir)) < 1.0
-    omega = sky.texel_solid_angles()
+    rad, d = sky.grid(4 * h), latlong_directions(4 * h, 8 * h)        # a fine quadrature of the map's reading
+    omega = latlong_solid_angles(4 * h, 8 * h)
     for normal in ([0, 1, 0], [1, 0, 0], [0, 0.6, 0.8], [0, -1, 0]):
         n = np.asarray(normal, dtype=float)
         want = (rad * (omega * np.maximum(d @ n, 0.0))[..., None]).sum(axis=(0, 1))
@@ -126,7 +127,7 @@ def _dome_scene(tmp_path, up="Y", schema="DomeLight", extra="", texture="sky.exr
 
 
 def _spot_map(direction_in_map, h=32):
-    d = latlong_directions(h, 2 * h)
+    d = latlong_pixel_directions(h, 2 * h)
     spot = (d @ np.asarray(direction_in_map, dtype=float)) > math.cos(math.radians(12))
     return np.where(spot[..., None], 500.0, 0.01).astype(np.float32) * np.ones(3, np.float32)
 
@@ -170,7 +171,7 @@ def test_window_room_sample_matches_the_reference_per_surface(sample):
         if "table_leg" in name:
             continue
         tri, bary = sample_surface_points(scene, 300, seed=obj, tri_mask=scene.tri_object == obj)
-        ref = est.radiosity(tri, bary, samples=64, seed=obj).radiosity.mean(axis=0)
+        ref = est.radiosity(tri, bary, samples=128, seed=obj).radiosity.mean(axis=0)
         ours = solution.evaluate(tri, bary).mean(axis=0)
         rel = abs(float((ours - ref) @ LUMINANCE) / float(ref @ LUMINANCE))
         assert rel < 0.05, f"{name}: solver {ours} vs reference {ref}"
@@ -188,7 +189,7 @@ def test_cluster_visibility_of_a_distant_light_is_its_members_cos_weighted_mean(
     sky cell of the textured window room) is the area x cos weighted mean visibility of its
     members, checked per cluster (the six largest) against 4096 independent random rays."""
     from texvis_bake.prepare.hierarchy import CLUSTER
-    from texvis_bake.solve.links import cluster_distant_visibility
+    from texvis_bake.solve.links import CLUSTER_DISTANT_RAYS, cluster_distant_visibility
 
     prepared = prepare(read_scene(SAMPLES / "window_room_sky.usda"))
     h, dl, rays = prepared.hierarchy, prepared.directional, prepared.rays
@@ -216,4 +217,6 @@ def test_cluster_visibility_of_a_distant_light_is_its_members_cos_weighted_mean(
             x[quad] = (v0 + a[:, None] * (pt.verts[p, 2] - v0) + b[:, None] * (pt.verts[p, 3] - v0))[quad]
             x += rays.epsilon_m * pt.normal[p]
             seen = 1.0 - rays.occluded(x, x + toward * 4.0 * h.diagonal_m).mean()
-            assert abs(v - seen) < 0.06, f"cluster {c} light {d}: {v:.3f} vs {seen:.3f}"
+            # Three standard errors of 64 independent rays (the stratified ones do better).
+            tol = 3.0 * math.sqrt(max(seen * (1 - seen), 0.01) / CLUSTER_DISTANT_RAYS)
+            assert abs(v - seen) < tol, f"cluster {c} light {d}: {v:.3f} vs {seen:.3f}"

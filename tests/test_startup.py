@@ -46,14 +46,19 @@ def test_help_is_quick():
 
 WARM_THEN_BAKE = """
 import os, sys, tempfile
-from texvis_bake.warmup import compiled_kernels, warm_up
+from texvis_bake.warmup import compiled_kernels, kernels, warm_up
 from texvis_bake.config import BakeJob
 from texvis_bake.pipeline import run_bake
 info = warm_up()
 before = compiled_kernels()
+had = {(k.__module__, k.__name__): set(map(str, k.signatures)) for k in kernels()}
 d = tempfile.mkdtemp()
 run_bake(BakeJob(scene=sys.argv[1], output=os.path.join(d, "cornell.usdc")))
+new = [f"{k.__module__}.{k.__name__}{s}" for k in kernels() for s in map(str, k.signatures)
+       if s not in had.get((k.__module__, k.__name__), set())]
 print(before, compiled_kernels(), info["seconds"]["bake"])
+for line in new:
+    print(line)
 """
 
 
@@ -62,10 +67,10 @@ def test_warmup_compiles_every_kernel_a_bake_needs(samples_dir, tmp_path):
     links, ray transport and final gather, needs no kernel signature the warm-up did not make."""
     env = {**os.environ, "HOME": str(tmp_path), "XDG_CACHE_HOME": str(tmp_path / "cache")}
     out = subprocess.run([sys.executable, "-c", WARM_THEN_BAKE, str(samples_dir / "cornell_box.usda")],
-                         capture_output=True, text=True, check=True, env=env).stdout.split()
-    before, after = int(out[0]), int(out[1])
+                         capture_output=True, text=True, check=True, env=env).stdout.splitlines()
+    before, after = map(int, out[0].split()[:2])
     assert before > 25
-    assert after == before, f"{after - before} kernel signatures compiled after the warm-up"
+    assert after == before, f"{after - before} kernel signatures compiled after the warm-up: {out[1:]}"
 
 
 def test_plain_progress_prints_one_line_per_stage(samples_dir, tmp_path):

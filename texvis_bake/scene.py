@@ -52,10 +52,12 @@ class Sky:
     """Light from a very distant environment (UsdLux DomeLight).
 
     ``radiance_w_m2_sr`` (h,w,3) float32: a lat-long map of the radiance arriving from each
-    direction (row 0 the +Y pole of the sky frame, column 0 longitude +pi, as OpenEXR
-    specifies lat-long maps); a constant sky is a 1 x 1 map. ``world_from_sky`` (3,3)
-    float64: rotates sky-frame directions into the scene's (the file's) axes.
-    ``texture``: the map's file, or None for a constant colour.
+    direction, in the OpenEXR layout UsdLux specifies: pixel (0, 0) has latitude +pi/2 and
+    longitude +pi, pixel (w-1, h-1) latitude -pi/2 and longitude -pi (the first and last rows are
+    the poles, the first and last columns the same meridian); latitude +pi/2 is the sky frame's
+    +Y, longitude 0 its +Z and pi/2 its +X. Between pixels the radiance is read bilinearly. A
+    constant sky is a 1 x 1 map. ``world_from_sky`` (3,3) float64: rotates sky-frame directions
+    into the scene's (the file's) axes. ``texture``: the map's file, or None for a constant colour.
     """
 
     name: str
@@ -63,45 +65,93 @@ class Sky:
     world_from_sky: np.ndarray
     texture: str | None = None
 
-    def directions_world(self) -> np.ndarray:
-        """(h,w,3) unit vectors toward the sky at each map texel's centre (world axes)."""
-        return latlong_directions(*self.radiance_w_m2_sr.shape[:2]) @ self.world_from_sky.T
-
-    def texel_solid_angles(self) -> np.ndarray:
-        """(h,w) sr: solid angle of each map texel (they sum to 4 pi)."""
-        return latlong_solid_angles(*self.radiance_w_m2_sr.shape[:2])
-
-    def texel_of(self, directions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(row (k,), column (k,)) int64 of the map texel holding each world direction (k,3)
-        (unit vectors toward the sky)."""
-        h, w = self.radiance_w_m2_sr.shape[:2]
+    def radiance_toward(self, directions: np.ndarray) -> np.ndarray:
+        """(k,3) radiance arriving from world ``directions`` (k,3) unit vectors toward the sky
+        (the map read bilinearly between its pixels)."""
         local = np.asarray(directions, dtype=np.float64) @ self.world_from_sky   # inverse rotation
+        m = self.radiance_w_m2_sr
+        h, w = m.shape[:2]
         lat = np.arcsin(np.clip(local[:, 1], -1.0, 1.0))
         lon = np.arctan2(local[:, 0], local[:, 2])
-        row = np.clip(((np.pi / 2 - lat) / np.pi * h).astype(np.int64), 0, h - 1)
-        col = np.clip(((np.pi - lon) / (2 * np.pi) * w).astype(np.int64), 0, w - 1)
-        return row, col
+        (y0, y1, fy), (x0, x1, fx) = _taps((np.pi / 2 - lat) / np.pi, h), _taps((np.pi - lon) / (2 * np.pi), w)
+        fy, fx = fy[:, None], fx[:, None]
+        top = m[y0, x0] * (1 - fx) + m[y0, x1] * fx
+        bottom = m[y1, x0] * (1 - fx) + m[y1, x1] * fx
+        return (top * (1 - fy) + bottom * fy).astype(np.float64)
 
-    def radiance_toward(self, directions: np.ndarray) -> np.ndarray:
-        """(k,3) radiance arriving from world ``directions`` (k,3) (nearest map texel)."""
-        row, col = self.texel_of(directions)
-        return self.radiance_w_m2_sr[row, col].astype(np.float64)
+    def grid(self, rows: int) -> np.ndarray:
+        """(rows, 2 rows, 3) float64: the radiance at the cell centres of a uniform lat-long grid
+        (:func:`latlong_directions`, sky frame), read as :meth:`radiance_toward` does."""
+        return read_latlong(self.radiance_w_m2_sr, (np.arange(rows) + 0.5) / rows,
+                            (np.arange(2 * rows) + 0.5) / (2 * rows))
+
+
+def read_latlong(m: np.ndarray, t_rows: np.ndarray, t_columns: np.ndarray) -> np.ndarray:
+    """(len(t_rows), len(t_columns), 3) float64: the lat-long map ``m`` (h,w,3) read bilinearly
+    at the grid of positions t in [0, 1] (0 the first pixel, 1 the last; latitude +pi/2 - t pi,
+    longitude pi - 2 t pi)."""
+    m = np.asarray(m, dtype=np.float64)
+    ry, rx = _interpolation_matrix(t_rows, m.shape[0]), _interpolation_matrix(t_columns, m.shape[1])
+    return np.stack([ry @ (rx @ m[..., c].T).T for c in range(3)], axis=-1)
+
+
+def _taps(t: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Linear interpolation between n pixels at t in [0, 1] (pixel 0 at t = 0, pixel n-1 at 1):
+    the two pixel indices (int64) and the weight of the second."""
+    p = np.clip(np.asarray(t, dtype=np.float64), 0.0, 1.0) * (n - 1)
+    i0 = np.minimum(p.astype(np.int64), max(n - 2, 0))
+    f = p - i0 if n > 1 else np.zeros_like(p)
+    return i0, np.minimum(i0 + 1, n - 1), f
+
+
+def _interpolation_matrix(t: np.ndarray, n: int):
+    """(len(t), n) sparse weights reading n pixels linearly at positions t in [0, 1] (_taps)."""
+    from scipy.sparse import csr_matrix
+
+    i0, i1, f = _taps(t, n)
+    rows = np.repeat(np.arange(len(t)), 2)
+    return csr_matrix((np.stack([1 - f, f], axis=1).ravel(), (rows, np.stack([i0, i1], axis=1).ravel())),
+                      shape=(len(t), n))
+
+
+def latlong_pixel_directions(h: int, w: int) -> np.ndarray:
+    """(h,w,3) unit vectors of the pixels of an h x w lat-long map in its own frame (the
+    OpenEXR layout of :class:`Sky`: rows from latitude +pi/2 to -pi/2, columns from longitude
+    +pi to -pi, both ends included)."""
+    lat = np.pi / 2 - np.pi * (np.arange(h) / (h - 1) if h > 1 else np.full(1, 0.5))
+    lon = np.pi - 2 * np.pi * (np.arange(w) / (w - 1) if w > 1 else np.full(1, 0.5))
+    return _directions(lat, lon)
 
 
 def latlong_solid_angles(h: int, w: int) -> np.ndarray:
-    """(h,w) sr: solid angle of each texel of an h x w lat-long map (they sum to 4 pi)."""
+    """(h,w) sr: solid angle of each cell of a uniform h x w lat-long grid (they sum to 4 pi)."""
     edges = np.cos(np.linspace(0.0, np.pi, h + 1))
     return np.repeat(((edges[:-1] - edges[1:]) * 2 * np.pi / w)[:, None], w, axis=1)
 
 
 def latlong_directions(h: int, w: int) -> np.ndarray:
-    """(h,w,3) unit vectors at the texel centres of an h x w lat-long map in its own frame:
-    latitude +pi/2 (+Y) at the top row, longitude +pi at the left column, longitude 0 toward +Z
-    and pi/2 toward +X (the OpenEXR convention UsdLux and Mitsuba's ``envmap`` share)."""
+    """(h,w,3) unit vectors at the cell centres of a uniform h x w lat-long grid in the sky
+    frame (the quadrature the solver and the estimator integrate a sky on; not a map's pixel
+    positions, see :func:`latlong_pixel_directions`): latitude +pi/2 (+Y) at the top, longitude
+    +pi at the left, longitude 0 toward +Z and pi/2 toward +X."""
     lat = np.pi / 2 - np.pi * (np.arange(h) + 0.5) / h
     lon = np.pi - 2 * np.pi * (np.arange(w) + 0.5) / w
+    return _directions(lat, lon)
+
+
+def latlong_cell_of(local: np.ndarray, h: int, w: int) -> tuple[np.ndarray, np.ndarray]:
+    """(row (k,), column (k,)) int64 of the cell of a uniform h x w lat-long grid holding each
+    sky-frame unit direction of ``local`` (k,3)."""
+    lat = np.arcsin(np.clip(local[:, 1], -1.0, 1.0))
+    lon = np.arctan2(local[:, 0], local[:, 2])
+    row = np.clip(((np.pi / 2 - lat) / np.pi * h).astype(np.int64), 0, h - 1)
+    col = np.clip(((np.pi - lon) / (2 * np.pi) * w).astype(np.int64), 0, w - 1)
+    return row, col
+
+
+def _directions(lat: np.ndarray, lon: np.ndarray) -> np.ndarray:
     cl = np.cos(lat)[:, None]
-    return np.stack([cl * np.sin(lon)[None, :], np.repeat(np.sin(lat)[:, None], w, axis=1),
+    return np.stack([cl * np.sin(lon)[None, :], np.repeat(np.sin(lat)[:, None], len(lon), axis=1),
                      cl * np.cos(lon)[None, :]], axis=-1)
 
 

@@ -1,7 +1,7 @@
 """Monte Carlo estimates of sky light at points, for the reference estimator.
 
-The true map, texel by texel (not the solver's distant sources): one direction drawn from the
-map (a texel in proportion to its luminance times its solid angle, uniform within it) and one
+The true map (not the solver's distant sources): one direction drawn from the map (a cell of
+a fine grid of its reading in proportion to its luminance times its solid angle) and one
 drawn by the cosine, combined by the balance heuristic (Veach's multiple importance sampling),
 so both a sun in the map and a smooth sky over a tilted surface stay quiet.
 """
@@ -12,20 +12,25 @@ import math
 import numpy as np
 
 from .radiometry import LUMINANCE
-from .scene import Sky
+from .scene import Sky, latlong_cell_of, latlong_solid_angles
 
 
 class SkySampler:
-    """Sampling of one :class:`~texvis_bake.scene.Sky` (its full-resolution map)."""
+    """Sampling of one :class:`~texvis_bake.scene.Sky`: directions are drawn from a uniform
+    lat-long grid of the map's reading (twice its rows, 64 to 1024), a cell in proportion to the
+    largest luminance around it times its solid angle, uniform within it; the radiance is the
+    map's own bilinear reading (:meth:`Sky.radiance_toward`), so the estimate is the map's."""
 
     def __init__(self, sky: Sky):
+        from scipy import ndimage
+
         self.sky = sky
-        rad = sky.radiance_w_m2_sr.astype(np.float64)
-        self.h, self.w = rad.shape[:2]
-        self.omega = sky.texel_solid_angles().reshape(-1)
-        lum = rad.reshape(-1, 3) @ LUMINANCE
+        self.h = max(64, min(2 * sky.radiance_w_m2_sr.shape[0], 1024))
+        self.w = 2 * self.h
+        self.omega = latlong_solid_angles(self.h, self.w).reshape(-1)
+        lum = ndimage.maximum_filter(sky.grid(self.h) @ LUMINANCE, size=3, mode="wrap").reshape(-1)
         mean = float((lum * self.omega).sum() / (4 * math.pi))
-        # Every texel stays possible (a floor of 1e-3 of the mean): unbiased where the map's
+        # Every cell stays possible (a floor of 1e-3 of the mean): unbiased where the map's
         # luminance is zero but a channel is not.
         weight = np.maximum(lum, 1e-3 * mean if mean > 0 else 1.0) * self.omega
         self.p_texel = weight / weight.sum()
@@ -36,7 +41,7 @@ class SkySampler:
         """(k,3) world directions toward the sky from ``u`` (k,3) uniform numbers."""
         t = np.minimum(np.searchsorted(self.cdf, u[:, 0] * self.cdf[-1], side="right"), len(self.cdf) - 1)
         row, col = t // self.w, t % self.w
-        # Uniform in solid angle within the texel: cos(polar angle) uniform between its edges.
+        # Uniform in solid angle within the cell: cos(polar angle) uniform between its edges.
         cos_p = self.edges_cos[row] + u[:, 1] * (self.edges_cos[row + 1] - self.edges_cos[row])
         lon = math.pi - 2 * math.pi * (col + u[:, 2]) / self.w
         sin_p = np.sqrt(np.maximum(0.0, 1 - cos_p ** 2))
@@ -45,7 +50,8 @@ class SkySampler:
 
     def pdf(self, directions: np.ndarray) -> np.ndarray:
         """(k,) solid-angle density of :meth:`sample` at world ``directions``."""
-        row, col = self.sky.texel_of(directions)
+        row, col = latlong_cell_of(np.asarray(directions, dtype=np.float64) @ self.sky.world_from_sky,
+                                   self.h, self.w)
         t = row * self.w + col
         return self.p_texel[t] / self.omega[t]
 

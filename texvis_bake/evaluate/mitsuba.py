@@ -176,15 +176,31 @@ def mitsuba_scene(scene, view, size: tuple[int, int], spp: int, max_depth: int =
 
 
 def _environment(mi, sky, rot: np.ndarray) -> dict:
-    """A DomeLight as Mitsuba's ``constant`` emitter (a 1 x 1 map) or ``envmap`` (the map, whose
-    lat-long layout is Mitsuba's: the OpenEXR convention) turned by the dome's rotation."""
+    """A DomeLight as Mitsuba's ``constant`` emitter (a 1 x 1 map) or ``envmap`` turned by the
+    dome's rotation, holding the map as :func:`mitsuba_envmap` lays it out."""
     rad = sky.radiance_w_m2_sr
     if rad.shape[:2] == (1, 1):
         return {"type": "constant", "radiance": {"type": "rgb", "value": [float(x) for x in rad[0, 0]]}}
     to_world = np.eye(4)
     to_world[:3, :3] = rot @ sky.world_from_sky
-    return {"type": "envmap", "bitmap": mi.Bitmap(np.ascontiguousarray(rad, dtype=np.float32)),
+    return {"type": "envmap", "bitmap": mi.Bitmap(mitsuba_envmap(rad)),
             "to_world": mi.ScalarTransform4f(to_world.tolist())}
+
+
+def mitsuba_envmap(rad: np.ndarray) -> np.ndarray:
+    """(H,W,3) float32: the lat-long map ``rad`` (h,w,3) laid out so that Mitsuba's ``envmap``
+    reads it as UsdLux specifies (:class:`~texvis_bake.scene.Sky`). Mitsuba puts its rows at the
+    polar angles i pi / (H-1), as OpenEXR does, but its columns at the cell centres (j + 1/2) / W
+    of a periodic map, where OpenEXR has the first and last columns on one meridian; the map is
+    read (bilinearly, as both do) at Mitsuba's positions on a grid k x finer, so that Mitsuba's
+    own interpolation between them follows the specified reading."""
+    from ..scene import read_latlong
+
+    h, w = rad.shape[:2]
+    k = max(1, min(4, 4096 // w))
+    rows, cols = k * (h - 1) + 1, k * w
+    return np.ascontiguousarray(read_latlong(rad, np.arange(rows) / (rows - 1), (np.arange(cols) + 0.5) / cols),
+                                dtype=np.float32)
 
 
 def _blocks(img: np.ndarray, b: int) -> np.ndarray:

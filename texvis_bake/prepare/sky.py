@@ -60,23 +60,39 @@ def cone_half_angle(solid_angle_sr: np.ndarray) -> np.ndarray:
 
 
 def _work_map(sky: Sky) -> np.ndarray:
-    """(h,w,3) radiance: the map averaged down to at most WORK_HEIGHT rows (solid-angle
-    weighted), or repeated up to at least MIN_HEIGHT rows and twice as many columns."""
-    m = sky.radiance_w_m2_sr.astype(np.float64)
-    h, w = m.shape[:2]
-    if h < MIN_HEIGHT:
-        fy, fx = -(-MIN_HEIGHT // h), -(-2 * MIN_HEIGHT // w)
-        return np.repeat(np.repeat(m, fy, axis=0), fx, axis=1)
-    f = max(1, int(math.ceil(h / WORK_HEIGHT)))
-    fw = max(1, int(math.ceil(w / (2 * (h // f or 1)))))
-    hh, ww = h // f, w // fw
-    if (f, fw) == (1, 1):
-        return m
-    omega = sky.texel_solid_angles()[: hh * f, : ww * fw]
-    mm = m[: hh * f, : ww * fw] * omega[..., None]
-    num = mm.reshape(hh, f, ww, fw, 3).sum(axis=(1, 3))
-    den = omega.reshape(hh, f, ww, fw).sum(axis=(1, 3))
+    """(h, 2h, 3) radiance on a uniform lat-long grid (cell centres, :func:`latlong_directions`):
+    the map read as :meth:`Sky.radiance_toward` does at twice its rows (so that the bilinear
+    reading's shape of a small sun is resolved), at least MIN_HEIGHT rows, and averaged down
+    (solid-angle weighted) to at most WORK_HEIGHT rows."""
+    h = sky.radiance_w_m2_sr.shape[0]
+    rows = max(MIN_HEIGHT, min(2 * h, 4 * WORK_HEIGHT))
+    f = -(-rows // WORK_HEIGHT)
+    rows = f * WORK_HEIGHT if f > 1 else rows
+    grid = sky.grid(rows)
+    if f == 1:
+        return grid
+    hh, ww = rows // f, 2 * rows // f
+    omega = latlong_solid_angles(rows, 2 * rows)
+    num = (grid * omega[..., None]).reshape(hh, f, ww, f, 3).sum(axis=(1, 3))
+    den = omega.reshape(hh, f, ww, f).sum(axis=(1, 3))
     return num / np.maximum(den, 1e-300)[..., None]
+
+
+def _sun_cone(rad: np.ndarray, omega: np.ndarray, dirs: np.ndarray, lum: np.ndarray, h: int):
+    """(solid angle sr, mean radiance (3,), unit direction toward it) of the uniform cone with
+    the power, the power-weighted mean direction and the angular spread (second moment, each
+    grid cell's own extent included) of the grid cells given (rad (k,3), omega, dirs (k,3), lum
+    (k,)). A uniform cone of half-angle a has E[theta^2] = a^2 / 2 about its axis (small a)."""
+    p = lum * omega
+    axis = (p[:, None] * dirs).sum(axis=0)
+    axis /= np.linalg.norm(axis)
+    theta = np.arccos(np.clip(dirs @ axis, -1.0, 1.0))
+    cell = math.pi / h                              # a cell's angular height (and width at the equator)
+    second = float((p * theta ** 2).sum() / p.sum()) + (cell ** 2 * (1 + (omega.mean() / cell ** 2) ** 2)) / 12
+    half = min(math.sqrt(2 * second), math.pi / 2)
+    cone = 2 * math.pi * (1 - math.cos(half))
+    power = (rad * omega[:, None]).sum(axis=0)
+    return cone, power / cone, axis
 
 
 def _igloo_cells(h: int, w: int, rings: int) -> np.ndarray:
@@ -144,13 +160,11 @@ def sky_sources(skies: list[Sky], quality_factor: float = 1.0, count: int = 0) -
             ids = np.unique(labels[labels > 0])
             g_power = ndimage.sum_labels(lum * omega, labels, ids)
             for i in ids[np.argsort(-g_power)][:MAX_SUNS]:
-                sel = labels == i
+                # The group and the cells next to it: the rim of the map's bilinear reading.
+                sel = ndimage.binary_dilation(labels == i, np.ones((3, 3), bool)) & (rad @ LUMINANCE > 0)
                 if (lum * omega)[sel].sum() < SUN_SHARE * total:
                     continue
-                om = omega[sel]
-                p = (rad[sel] * om[:, None]).sum(axis=0)
-                d = ((lum[sel] * om)[:, None] * dirs[sel]).sum(axis=0)
-                suns.append((float(om.sum()), p / om.sum(), d / np.linalg.norm(d)))
+                suns.append(_sun_cone(rad[sel], omega[sel], dirs[sel], lum[sel], h))
                 rad = rad.copy()
                 rad[sel] = 0.0
         want = count or max(8, int(round(SOURCES_MEDIUM * math.sqrt(quality_factor))))
