@@ -166,6 +166,10 @@ def test_window_room_sample_matches_the_reference_per_surface(sample):
     scene = read_scene(SAMPLES / sample)
     prepared = prepare(scene)
     solution = solve(prepared, SolverConfig())
+    # The sun's patch of floor and table lights the rest: too noisy for the first set of
+    # indirect rays, traced again with more (solve.transport.rays_for_noise); the overcast is not.
+    ind = solution.stats.indirect
+    assert (ind["rays_per_leaf"] > ind["rays_per_leaf_first"]) == ("sky" in sample), ind
     est = ReferenceEstimator(scene, prepared.rays)
     for obj, name in enumerate(scene.object_names):
         if "table_leg" in name:

@@ -162,3 +162,61 @@ def test_indirect_method_is_validated():
 
     with pytest.raises(ConfigError, match="indirect"):
         build(SolverConfig, {"indirect": "photons"}, "<test>")
+
+
+def test_first_bounce_noise_is_the_spread_of_each_leafs_own_rays():
+    """The noise measure is, per receiver, rho sqrt(var / K) of what its K rays gather (misses
+    gather 0) over its radiosity with that bounce, area-weighted; a bright spot makes it large."""
+    prepared = prepare(box_scene(rho=0.5, exitance=0.0))
+    try:
+        prepared.hierarchy.subdivide(_leaf_rows(prepared))
+        tr = build_transport(prepared, 16, seed=1)
+        rng = np.random.default_rng(4)
+        first = rng.random(len(tr.leaves)) ** 8                 # a few bright leaves
+        rho = np.full(len(tr.receivers), 0.5)
+        own = rng.random(len(tr.receivers))
+        area = rng.random(len(tr.receivers)) + 0.5
+        rel = []
+        for r in range(len(tr.receivers)):
+            v = np.zeros(16)
+            got = first[tr.hit_leaf[tr.offsets[r]:tr.offsets[r + 1]]]
+            v[:len(got)] = got
+            rel.append(0.5 * v.std() / 4.0 / (own[r] + 0.5 * v.mean()))
+        want = float((np.array(rel) * area).sum() / area.sum())
+        assert tr.first_bounce_noise(first, rho, own, area) == pytest.approx(want, rel=1e-9)
+        flat = tr.first_bounce_noise(np.ones(len(tr.leaves)), rho, own, area)
+        assert flat < 1e-6                                      # a closed box of even light: no spread
+    finally:
+        prepared.close()
+
+
+def test_noisy_first_bounce_casts_more_rays_within_the_budget():
+    from texvis_bake.solve.transport import NOISY_RAYS, rays_for_noise
+
+    assert rays_for_noise(64, 72_000, 0.05, 0.1, 1.0) == 64          # quiet: as it was
+    assert rays_for_noise(64, 72_000, 0.12, 0.1, 1.0) == 64          # 92 rays is not worth a second set
+    assert rays_for_noise(64, 72_000, 0.38, 0.1, 1.0) == 256         # (0.38/0.1)^2 x 64, capped at 16.8M
+    assert rays_for_noise(64, 500_000, 0.38, 0.1, 1.0) == 64         # the cap is under 2 x 64
+    assert rays_for_noise(64, 1_000, 0.9, 0.1, 1.0) == 1024          # 1024 per leaf at most
+    assert rays_for_noise(64, 72_000, 0.38, 0.0, 1.0) == 64          # off
+    assert 256 * 72_000 <= NOISY_RAYS * 1.2
+
+
+def test_merged_ray_sets_are_each_receivers_rays_of_both():
+    from texvis_bake.solve.transport import merge_transports
+
+    prepared = prepare(box_scene(rho=0.5, exitance=0.0))
+    try:
+        a = build_transport(prepared, 16, seed=1)
+        b = build_transport(prepared, 36, seed=1, stream=1)
+        assert not np.array_equal(a.hit_leaf[:16], b.hit_leaf[:16])   # another stream
+        m = merge_transports(a, b)
+        assert m.rays_per_leaf == 52 and m.rays_cast == a.rays_cast + b.rays_cast
+        for r in (0, len(m.receivers) // 2, len(m.receivers) - 1):
+            np.testing.assert_array_equal(m.hit_leaf[m.offsets[r]:m.offsets[r + 1]], np.concatenate(
+                [a.hit_leaf[a.offsets[r]:a.offsets[r + 1]], b.hit_leaf[b.offsets[r]:b.offsets[r + 1]]]))
+        b_leaf = np.random.default_rng(2).random((len(m.leaves), 3))
+        np.testing.assert_allclose(m.mean_hit_radiosity(b_leaf) * 52, a.mean_hit_radiosity(b_leaf) * 16
+                                   + b.mean_hit_radiosity(b_leaf) * 36)
+    finally:
+        prepared.close()

@@ -130,6 +130,12 @@ class SolverConfig:
         None, "", "With indirect = 'rays': rays per leaf element (rounded up to a square). "
         "Default: about 4.2 million x f in all, between 64 f (at least 16) and 1024 per leaf.",
         minimum=1, maximum=65536)
+    indirect_noise: float = param(
+        0.1, "", "With indirect = 'rays' and indirect_rays automatic: when the first bounce the rays "
+        "carry is noisier than this (area-weighted mean relative standard error at the leaves, by "
+        "their own rays; at medium, / sqrt(f) at other qualities), the rays are cast again, "
+        "(noise / this)^2 times as many, at most 16.8 million x f in all and 1024 per leaf (a room "
+        "lit by a sunlit patch: 0.38 at 64 rays). 0 turns it off.", minimum=0.0, maximum=1.0)
     sky_sources: int = param(
         0, "", "Distant sources each DomeLight is split into (cones over the sphere of "
         "directions, prepare.sky). 0: automatic, about 64 sqrt(f), finer where the map varies, "

@@ -20,6 +20,7 @@ from ..errors import ConfigError
 from ..limits import Budget
 from ..prepare import Prepared
 from ..prepare.directions import DIRS
+from ..radiometry import LUMINANCE
 from ..prepare.hierarchy import CLUSTER
 from .energy import normalise, trace_targets
 from .exposure import estimate_display_white
@@ -30,7 +31,8 @@ from .refine import Links, Refiner, Thresholds
 from .convolution.decide import ConvParams, CutoutBlockers, Decider
 from .convolution.textures import ConvTextures
 from .solution import Solution
-from .transport import build_transport, rays_per_leaf, split_for_indirect, sum_bounces
+from .transport import (build_transport, merge_transports, rays_for_noise, rays_per_leaf, split_for_indirect,
+                        sum_bounces)
 
 
 @dataclass
@@ -511,6 +513,19 @@ def _rays_indirect(prepared: Prepared, cfg: SolverConfig, params: ResolvedParame
         f"indirect light: tracing {k} rays from each of {n_leaves:,} leaves", fraction=f))
     rows = tr.leaves
     reflected = state.b[rows] - nd.exitance[:n][rows]
+    rec = rows[tr.receivers]
+    noise = tr.first_bounce_noise(reflected @ LUMINANCE, nd.rho[:n][rec] @ LUMINANCE, state.b[rec] @ LUMINANCE,
+                                  nd.area[:n][rec])
+    target = cfg.indirect_noise / math.sqrt(quality_factor(cfg.quality)) if cfg.indirect_rays is None else 0.0
+    first = {"first_bounce_noise": round(noise, 5), "noise_target": round(target, 5), "rays_per_leaf_first": int(k)}
+    k_more = rays_for_noise(k, len(tr.receivers), noise, target, quality_factor(cfg.quality))
+    if k_more > k:
+        # The first set is kept: the decision is one number for the whole scene, so its rays
+        # stay an unbiased part of the estimate.
+        more = build_transport(prepared, k_more - k, cfg.seed, budget, stream=1, progress=lambda f: say(
+            f"indirect light: noisy at {k} rays, tracing {k_more - k} more from each of {n_leaves:,} leaves",
+            fraction=f))
+        tr = merge_transports(tr, more)
     res = sum_bounces(tr, nd.rho[:n][rows], reflected, cfg.tolerance * params.display_white_w_m2,
                       cfg.max_bounces, budget, progress=lambda b, f: say(
                           f"indirect light: bounce {b + 1}", fraction=f))
@@ -532,7 +547,7 @@ def _rays_indirect(prepared: Prepared, cfg: SolverConfig, params: ResolvedParame
         "method": "rays", "rays_per_leaf": int(tr.rays_per_leaf), "receivers": int(len(tr.receivers)),
         "rays": int(tr.rays_cast), "rays_landing": int(len(tr.hit_leaf)),
         "bounces": int(res.bounces), "max_bounces": int(cfg.max_bounces),
-        "last_bounce_rel": float(stats.residual_rel), "bytes": int(tr.nbytes),
+        "last_bounce_rel": float(stats.residual_rel), "bytes": int(tr.nbytes), **first,
         **stats.indirect,
         "seconds_tracing": float(tr.seconds), "seconds_bounces": float(res.seconds)}
     stats.seconds_iterate += time.perf_counter() - t0

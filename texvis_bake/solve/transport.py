@@ -65,6 +65,23 @@ class RayTransport:
         return _gather(self.offsets, self.hit_leaf, np.ascontiguousarray(b_leaf, dtype=np.float64),
                        1.0 / self.rays_per_leaf)
 
+    def first_bounce_noise(self, first_leaf: np.ndarray, rho_receiver: np.ndarray,
+                           radiosity_receiver: np.ndarray, area_receiver: np.ndarray) -> float:
+        """The area-weighted mean relative standard error of the first indirect bounce over the
+        receivers: ``first_leaf`` (L,) luminance the bounce gathers (the reflected direct light,
+        W/m^2), per receiver (R,) its reflectance, radiosity so far and area. At receiver r the
+        error is rho_r sqrt(var_r / K) over its K rays (misses gather 0), against its radiosity
+        with that bounce."""
+        k = self.rays_per_leaf
+        s1, s2 = _hit_moments(self.offsets, self.hit_leaf, np.ascontiguousarray(first_leaf, dtype=np.float64))
+        mean = s1 / k
+        se = rho_receiver * np.sqrt(np.maximum(s2 / k - mean ** 2, 0.0) / k)
+        lit = radiosity_receiver + rho_receiver * mean > 0
+        if not np.any(lit):
+            return 0.0
+        rel = se[lit] / (radiosity_receiver + rho_receiver * mean)[lit]
+        return float((rel * area_receiver[lit]).sum() / area_receiver[lit].sum())
+
 
 @njit(parallel=True, cache=True)
 def _gather(offsets, hit_leaf, b, inv_k):
@@ -85,6 +102,46 @@ def _gather(offsets, hit_leaf, b, inv_k):
     return out
 
 
+@njit(parallel=True, cache=True)
+def _hit_moments(offsets, hit_leaf, v):
+    """(R,) sums of v[hit] and of v[hit]^2 over each receiver's rays."""
+    r = offsets.shape[0] - 1
+    s1 = np.zeros(r)
+    s2 = np.zeros(r)
+    for k in prange(r):
+        a = 0.0
+        b = 0.0
+        for q in range(offsets[k], offsets[k + 1]):
+            x = v[hit_leaf[q]]
+            a += x
+            b += x * x
+        s1[k] = a
+        s2[k] = b
+    return s1, s2
+
+
+def merge_transports(a: RayTransport, b: RayTransport) -> RayTransport:
+    """One ray set of the rays of ``a`` and ``b`` (cast from the same receivers with different
+    strata): K = K_a + K_b, each receiver's hits those of a then those of b."""
+    off = a.offsets + b.offsets
+    hit = np.empty(len(a.hit_leaf) + len(b.hit_leaf), dtype=np.int32)
+    _interleave(a.offsets, a.hit_leaf, b.offsets, b.hit_leaf, off, hit)
+    return RayTransport(a.leaves, a.receivers, off, hit, a.rays_per_leaf + b.rays_per_leaf,
+                        a.rays_cast + b.rays_cast, a.seconds + b.seconds)
+
+
+@njit(parallel=True, cache=True)
+def _interleave(off_a, hit_a, off_b, hit_b, off, out):
+    for r in prange(off.shape[0] - 1):
+        q = off[r]
+        for i in range(off_a[r], off_a[r + 1]):
+            out[q] = hit_a[i]
+            q += 1
+        for i in range(off_b[r], off_b[r + 1]):
+            out[q] = hit_b[i]
+            q += 1
+
+
 def rays_per_leaf(n_receivers: int, quality_factor: float, requested: int | None) -> int:
     """K as a square side^2: ``requested`` if given, else about 2^22 * f rays in all, between
     64 f (at least 16) and 1024 per leaf."""
@@ -95,6 +152,22 @@ def rays_per_leaf(n_receivers: int, quality_factor: float, requested: int | None
         k = int(min(max((1 << 22) * quality_factor / max(n_receivers, 1), lo), 1024))
     side = max(int(math.ceil(math.sqrt(max(k, 1)))), 1)
     return side * side
+
+
+# Indirect light re-cast with more rays when the first set's first bounce is noisier than this
+# (its area-weighted mean relative standard error; SolverConfig.indirect_noise, at medium) ...
+NOISY_RAYS = 1 << 24        # ... to at most this x f rays in all (and 1024 per leaf)
+
+
+def rays_for_noise(k: int, n_receivers: int, noise: float, target: float, quality_factor: float) -> int:
+    """Rays per leaf (a square) for a first bounce of relative noise ``noise`` measured with
+    ``k`` rays to come to ``target``: k (noise / target)^2, at most NOISY_RAYS x f in all and
+    1024 per leaf; ``k`` unless that at least doubles it."""
+    if target <= 0 or noise <= target:
+        return k
+    cap = min(1024.0, NOISY_RAYS * quality_factor / max(n_receivers, 1))
+    side = int(math.ceil(math.sqrt(min(k * (noise / target) ** 2, cap))))
+    return side * side if side * side >= 2 * k else k
 
 
 def _cosine_ray_chunks(prepared, nodes: np.ndarray, side: int, rng: np.random.Generator):
@@ -115,9 +188,10 @@ def _cosine_ray_chunks(prepared, nodes: np.ndarray, side: int, rng: np.random.Ge
 
 
 def build_transport(prepared, k: int, seed: int, budget: Budget | None = None,
-                    progress=None) -> RayTransport:
+                    progress=None, stream: int = 0) -> RayTransport:
     """Cast ``k`` rays from every reflecting leaf element of ``prepared.hierarchy`` and record
-    the leaf each one lands on. ``progress(fraction)``, if given, is called after each chunk."""
+    the leaf each one lands on (``stream`` picks another set of random numbers for the same
+    seed). ``progress(fraction)``, if given, is called after each chunk."""
     t0 = time.perf_counter()
     h = prepared.hierarchy
     nd = h.nodes
@@ -131,7 +205,7 @@ def build_transport(prepared, k: int, seed: int, budget: Budget | None = None,
     k = side * side
     tri_normal = scene.triangle_normals()
     pt = h.patches
-    rng = np.random.default_rng([int(seed), 0x7A7])
+    rng = np.random.default_rng([int(seed), 0x7A7] + ([int(stream)] if stream else []))
     counts = np.zeros(len(receivers), dtype=np.int64)
     parts = []
     cast = 0
