@@ -31,7 +31,7 @@ from .refine import Links, Refiner, Thresholds
 from .convolution.decide import ConvParams, CutoutBlockers, Decider
 from .convolution.textures import ConvTextures
 from .solution import Solution
-from .transport import (build_transport, merge_transports, rays_for_noise, rays_per_leaf, split_for_indirect,
+from .transport import (NOISY_RAYS, build_transport, merge_transports, rays_for_noise, rays_per_leaf, split_for_indirect,
                         sum_bounces)
 
 
@@ -519,6 +519,12 @@ def _rays_indirect(prepared: Prepared, cfg: SolverConfig, params: ResolvedParame
     target = cfg.indirect_noise / math.sqrt(quality_factor(cfg.quality)) if cfg.indirect_rays is None else 0.0
     first = {"first_bounce_noise": round(noise, 5), "noise_target": round(target, 5), "rays_per_leaf_first": int(k)}
     k_more = rays_for_noise(k, len(tr.receivers), noise, target, quality_factor(cfg.quality))
+    first["rays_why"] = (
+        f"first bounce noise {noise:.3f} over {target:.3f}: {k_more - k} more rays per leaf" if k_more > k else
+        f"first bounce noise {noise:.3f} over {target:.3f}, but the budget of {NOISY_RAYS * quality_factor(cfg.quality):.3g} "
+        f"rays leaves no room for twice {k}" if target > 0 and noise > target else
+        f"first bounce noise {noise:.3f}, within {target:.3f}" if target > 0 else
+        f"first bounce noise {noise:.3f}; rays as given ({'indirect_rays' if cfg.indirect_rays else 'indirect_noise 0'})")
     if k_more > k:
         # The first set is kept: the decision is one number for the whole scene, so its rays
         # stay an unbiased part of the estimate.
