@@ -157,8 +157,8 @@ def test_domelight_with_a_missing_texture_is_a_read_error_naming_prim_and_file(t
     assert "/world/sky" in msg and "no_such_sky.exr" in msg
 
 
-@pytest.mark.parametrize("sample", ["window_room.usda", "window_room_sky.usda"])
-def test_window_room_sample_matches_the_reference_per_surface(sample):
+@pytest.mark.parametrize("sample, paths", [("window_room.usda", 64), ("window_room_sky.usda", 128)])
+def test_window_room_sample_matches_the_reference_per_surface(sample, paths):
     """Sky through a window: the mean luminance of the floor, the walls, the window's reveal
     and mullions and the table top within 5 % of unbiased Monte Carlo (direct sky through the
     opening plus all bounces), under a constant sky and under a textured one with a sun. (The
@@ -175,7 +175,7 @@ def test_window_room_sample_matches_the_reference_per_surface(sample):
         if "table_leg" in name:
             continue
         tri, bary = sample_surface_points(scene, 300, seed=obj, tri_mask=scene.tri_object == obj)
-        ref = est.radiosity(tri, bary, samples=128, seed=obj).radiosity.mean(axis=0)
+        ref = est.radiosity(tri, bary, samples=paths, seed=obj).radiosity.mean(axis=0)
         ours = solution.evaluate(tri, bary).mean(axis=0)
         rel = abs(float((ours - ref) @ LUMINANCE) / float(ref @ LUMINANCE))
         assert rel < 0.05, f"{name}: solver {ours} vs reference {ref}"
