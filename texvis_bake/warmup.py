@@ -26,7 +26,7 @@ def warm_up(progress=None) -> dict:
     """Bake the warm-up room to USD in a temporary folder (the glTF writer compiles nothing);
     returns the seconds it took and the number of kernel signatures numba holds afterwards."""
     from .bench.rooms import make_room
-    from .config import BakeJob
+    from .config import BakeJob, SolverConfig
     from .pipeline import run_bake
 
     say = progress or (lambda message: None)
@@ -35,7 +35,10 @@ def warm_up(progress=None) -> dict:
     with tempfile.TemporaryDirectory(prefix="texvis-warmup-") as tmp:
         t0 = time.perf_counter()
         say(f"warm-up bake of a generated room ({scene.n_triangles:,} triangles)")
-        run_bake(BakeJob(scene="<warm-up room>", output=str(Path(tmp) / "room.usdc")), scene=scene)
+        # No time limit on a convolution link: which links pass it depends on the FFT cost this
+        # machine measured (a loaded machine measures more), and the warm-up must take them all.
+        job = BakeJob(scene="<warm-up room>", output=str(Path(tmp) / "room.usdc"), solver=SolverConfig(t_max=1e9))
+        run_bake(job, scene=scene)
         times["bake"] = round(time.perf_counter() - t0, 2)
     return {"seconds": times, "kernels_compiled": compiled_kernels()}
 
