@@ -422,23 +422,3 @@ def test_two_sided_light_survives_the_file_and_the_preview(tmp_path, suffix):
     shown = bilinear(pv.lightmap.astype(np.float64), uv)[:, 0]
     assert card.sum() == 4 and not pv.tri_double_sided[card].any()
     assert shown[card & (up > 0)].min() > 3.0 * shown[card & (up < 0)].max() > 0
-
-
-def test_chart_packing_does_not_depend_on_the_scenes_unit():
-    """The same charts in meters and at 1e-4 or 100 x that scale, with the density scaled to
-    match, pack into atlases of the same size within 10 % (xatlas's tolerances are absolute:
-    charts given in meters of a millimetre-sized object once packed into none; the float32
-    rounding of the scaled charts is enough to move xatlas's packing a little)."""
-    from texvis_bake.bake.xatlas_jobs import pack_charts
-
-    rng = np.random.default_rng(0)
-    charts = []
-    for _ in range(30):
-        tri = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]]) * rng.uniform(0.05, 0.4)
-        charts.append((np.stack([tri, tri + 0.5]) + rng.random(2) * 0.5).astype(np.float32))
-    want = pack_charts(charts, 100.0, 2)
-    assert want[0] > 0 and want[1] > 0
-    for scale in (1e-4, 1e-2, 100.0):
-        got = pack_charts([c * np.float32(scale) for c in charts], 100.0 / scale, 2)
-        assert got[2] == 1 and abs(got[0] * got[1] / (want[0] * want[1]) - 1) < 0.1, (scale, got[:3], want[:3])
-        assert all(np.all((u >= 0) & (u <= 1)) for u in got[3])

@@ -83,12 +83,10 @@ def pack_charts(charts: list[np.ndarray], texels_per_m: float, padding: int):
 
     atlas = xatlas.Atlas()
     for c in charts:
-        # In texels, not meters: xatlas's tolerances are absolute, and charts of a scene in
-        # centimetres (0.01 m) would meet them 100 x sooner than the same scene in meters.
-        flat = np.ascontiguousarray(c.reshape(-1, 2).astype(np.float64) * texels_per_m, dtype=np.float32)
+        flat = np.ascontiguousarray(c.reshape(-1, 2), dtype=np.float32)
         atlas.add_uv_mesh(flat, np.arange(len(flat), dtype=np.uint32).reshape(-1, 3))
     pack = xatlas.PackOptions()
-    pack.texels_per_unit = 1.0
+    pack.texels_per_unit = texels_per_m
     pack.padding = padding
     pack.bilinear = True
     atlas.generate(pack_options=pack)
