@@ -71,8 +71,7 @@ class Sky:
         local = np.asarray(directions, dtype=np.float64) @ self.world_from_sky   # inverse rotation
         m = self.radiance_w_m2_sr
         h, w = m.shape[:2]
-        lat = np.arcsin(np.clip(local[:, 1], -1.0, 1.0))
-        lon = np.arctan2(local[:, 0], local[:, 2])
+        lat, lon = _lat_lon(local)
         (y0, y1, fy), (x0, x1, fx) = _taps((np.pi / 2 - lat) / np.pi, h), _taps((np.pi - lon) / (2 * np.pi), w)
         fy, fx = fy[:, None], fx[:, None]
         top = m[y0, x0] * (1 - fx) + m[y0, x1] * fx
@@ -142,11 +141,15 @@ def latlong_directions(h: int, w: int) -> np.ndarray:
 def latlong_cell_of(local: np.ndarray, h: int, w: int) -> tuple[np.ndarray, np.ndarray]:
     """(row (k,), column (k,)) int64 of the cell of a uniform h x w lat-long grid holding each
     sky-frame unit direction of ``local`` (k,3)."""
-    lat = np.arcsin(np.clip(local[:, 1], -1.0, 1.0))
-    lon = np.arctan2(local[:, 0], local[:, 2])
+    lat, lon = _lat_lon(local)
     row = np.clip(((np.pi / 2 - lat) / np.pi * h).astype(np.int64), 0, h - 1)
     col = np.clip(((np.pi - lon) / (2 * np.pi) * w).astype(np.int64), 0, w - 1)
     return row, col
+
+
+def _lat_lon(local: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Latitude and longitude (rad, (k,) each) of sky-frame unit directions (k,3)."""
+    return np.arcsin(np.clip(local[:, 1], -1.0, 1.0)), np.arctan2(local[:, 0], local[:, 2])
 
 
 def _directions(lat: np.ndarray, lon: np.ndarray) -> np.ndarray:

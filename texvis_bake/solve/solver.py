@@ -519,12 +519,8 @@ def _rays_indirect(prepared: Prepared, cfg: SolverConfig, params: ResolvedParame
     target = cfg.indirect_noise / math.sqrt(quality_factor(cfg.quality)) if cfg.indirect_rays is None else 0.0
     first = {"first_bounce_noise": round(noise, 5), "noise_target": round(target, 5), "rays_per_leaf_first": int(k)}
     k_more = rays_for_noise(k, len(tr.receivers), noise, target, quality_factor(cfg.quality))
-    first["rays_why"] = (
-        f"first bounce noise {noise:.3f} over {target:.3f}: {k_more - k} more rays per leaf" if k_more > k else
-        f"first bounce noise {noise:.3f} over {target:.3f}, but the budget of {NOISY_RAYS * quality_factor(cfg.quality):.3g} "
-        f"rays leaves no room for twice {k}" if target > 0 and noise > target else
-        f"first bounce noise {noise:.3f}, within {target:.3f}" if target > 0 else
-        f"first bounce noise {noise:.3f}; rays as given ({'indirect_rays' if cfg.indirect_rays else 'indirect_noise 0'})")
+    first["rays_why"] = _rays_why(noise, target, k, k_more, NOISY_RAYS * quality_factor(cfg.quality),
+                                  "indirect_rays" if cfg.indirect_rays else "indirect_noise 0")
     if k_more > k:
         # The first set is kept: the decision is one number for the whole scene, so its rays
         # stay an unbiased part of the estimate.
@@ -558,6 +554,19 @@ def _rays_indirect(prepared: Prepared, cfg: SolverConfig, params: ResolvedParame
         "seconds_tracing": float(tr.seconds), "seconds_bounces": float(res.seconds)}
     stats.seconds_iterate += time.perf_counter() - t0
     return emitted.b
+
+
+def _rays_why(noise: float, target: float, k: int, k_more: int, budget_rays: float, off_by: str) -> str:
+    """The report's line on the indirect rays per leaf: what the first set's noise measured and
+    what was done about it."""
+    if target <= 0:
+        return f"first bounce noise {noise:.3f}; rays as given ({off_by})"
+    if noise <= target:
+        return f"first bounce noise {noise:.3f}, within {target:.3f}"
+    if k_more > k:
+        return f"first bounce noise {noise:.3f} over {target:.3f}: {k_more - k} more rays per leaf"
+    return (f"first bounce noise {noise:.3f} over {target:.3f}, but the budget of {budget_rays:.3g} "
+            f"rays leaves no room for twice {k}")
 
 
 def direct_light(sol: Solution) -> Solution:
