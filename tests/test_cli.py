@@ -61,7 +61,7 @@ def test_report(baked):
     assert r["solve"]["iterations"] > 0 and r["solve"]["residual_relative_to_display_white"] < 1e-3
     ind = r["solve"]["indirect"]
     assert ind["method"] == "rays" and ind["rays_landing"] > 0 and ind["bytes"] > 0
-    assert 0 < ind["bounces"] <= ind["max_bounces"] and ind["last_bounce_rel"] < 1e-3
+    assert 0 < ind["bounces"] <= ind["max_bounces"] and ind["residual_rel"] < 1e-3
     assert r["solve"]["energy_normalisation"].startswith("not used")
     assert r["memory"]["peak_rss_mib"] > 0
     assert r["parameters"]["resolved"]["eps_max_w_m2"] > 0

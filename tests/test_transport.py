@@ -75,7 +75,7 @@ def test_furnace_with_ray_transport(rho):
         assert abs((a * b[:, 0]).sum() / a.sum() / expected - 1) < 1e-3
         st = sol.stats.indirect
         assert st["method"] == "rays" and st["rays_landing"] >= 0.999 * st["rays"]
-        assert st["last_bounce_rel"] <= 1e-6 and st["bounces"] < st["max_bounces"]
+        assert st["residual_rel"] <= 1e-6 and st["bounces"] < st["max_bounces"]
         # Parents hold their leaves' area-weighted mean.
         root = sol.hierarchy.root
         assert sol.b[root] == pytest.approx((a[:, None] * b).sum(0) / a.sum(), rel=1e-6)
@@ -218,5 +218,46 @@ def test_merged_ray_sets_are_each_receivers_rays_of_both():
         b_leaf = np.random.default_rng(2).random((len(m.leaves), 3))
         np.testing.assert_allclose(m.mean_hit_radiosity(b_leaf) * 52, a.mean_hit_radiosity(b_leaf) * 16
                                    + b.mean_hit_radiosity(b_leaf) * 36)
+    finally:
+        prepared.close()
+
+
+def _transport_matrix(tr):
+    """The ray transport as a sparse (L, L) matrix M: (M b)_r = mean over r's rays of b_hit."""
+    from scipy.sparse import csr_matrix
+
+    m = len(tr.leaves)
+    counts = np.diff(tr.offsets)
+    rows = np.repeat(tr.receivers, counts)
+    return csr_matrix((np.full(len(tr.hit_leaf), 1.0 / tr.rays_per_leaf), (rows, tr.hit_leaf)), shape=(m, m))
+
+
+def test_slowly_decaying_light_is_summed_to_the_tolerance():
+    """Reflectance 0.98 in a closed box, uneven first reflection: plain bounces leave a quarter
+    of the series unsummed at 64; the GMRES tail reaches the exact sum (I - A)^-1 A r, solved
+    directly, within the tolerance and reports a measured residual."""
+    from scipy.sparse import identity
+    from scipy.sparse.linalg import spsolve
+
+    prepared = prepare(box_scene(rho=0.98, exitance=0.0))
+    try:
+        prepared.hierarchy.subdivide(_leaf_rows(prepared))
+        tr = build_transport(prepared, 16, seed=2)
+        m = len(tr.leaves)
+        rng = np.random.default_rng(5)
+        r = rng.random((m, 3)) * [1.0, 0.5, 0.2]
+        rho = np.full((m, 3), 0.98)
+        a = _transport_matrix(tr).multiply(0.98).tocsr()
+        exact = np.stack([spsolve((identity(m) - a).tocsc(), a @ r[:, c]) for c in range(3)], axis=1)
+        nd = prepared.hierarchy.nodes
+        area = nd.area[tr.leaves]
+        res = sum_bounces(tr, rho, r, tol_abs=1e-6, max_bounces=64, area_leaf=area)
+        assert res.converged and not res.trapped and res.krylov_steps > 0 and res.bounces <= 65
+        assert res.residual_w_m2 <= 1e-6
+        assert 0.97 < res.decay < 0.99
+        # Within the tolerance divided by what the room absorbs per bounce (1 - 0.98).
+        np.testing.assert_allclose(res.b_leaf, exact, rtol=0, atol=1e-6 / 0.02 * 1.01)
+        plain = sum_bounces(tr, rho, r, tol_abs=1e-6, max_bounces=6)    # the plain bounces alone
+        assert not plain.converged and np.abs(plain.b_leaf - exact).max() > 5.0
     finally:
         prepared.close()

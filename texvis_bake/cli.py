@@ -105,6 +105,8 @@ def build_parser() -> argparse.ArgumentParser:
                        "with the growth exponent")
     bench.add_argument("--mitsuba-spp", type=int, default=1024, help="scenes: Mitsuba samples per pixel")
     bench.add_argument("--no-mitsuba", action="store_true", help="scenes: skip the Mitsuba check")
+    bench.add_argument("--daylight", action="store_true", help="scenes: also the daylight interiors (two generated "
+                       "rooms lit through windows, the classroom and the white room under a sky)")
     bench.add_argument("--indirect", default="rays", help="scenes: indirect light method(s) to bake with: "
                        "rays, links, or links,rays for both side by side (default rays, the solver's default)")
     bench.add_argument("--final-gather", default="on", help="scenes: the lightmap's final gather of direct light: "
@@ -227,7 +229,7 @@ def main(argv: list[str] | None = None) -> int:
                 from .bench import scenes
 
                 return scenes.main(args.paths, args.output, args.quality, args.scaling, args.mitsuba_spp,
-                                   not args.no_mitsuba, args.indirect, args.final_gather)
+                                   not args.no_mitsuba, args.indirect, args.final_gather, args.daylight)
             if args.name == "batch":
                 from .bench import batch
 

@@ -141,8 +141,10 @@ class SolverConfig:
         "directions, prepare.sky). 0: automatic, about 64 sqrt(f), finer where the map varies, "
         "and a sun in the map as its own small source.", minimum=0, maximum=4096)
     max_bounces: int = param(
-        64, "", "With indirect = 'rays': most bounces after the first reflection (the reference "
-        "path tracers' depth), reached only where light is trapped (reflectance 1).", minimum=1)
+        64, "", "With indirect = 'rays': most applications of the ray transport after the first "
+        "reflection: plain bounces, then GMRES steps that sum the rest of the series to the "
+        "tolerance. Light that does not decay (a closed reflectance-1 enclosure) is summed plainly "
+        "this far, the reference path tracers' depth.", minimum=1)
     tolerance: float = param(
         1e-4, "", "Iterations stop when the largest change of any element's radiosity, relative "
         "to display white, is below this.", minimum=0.0)

@@ -101,7 +101,21 @@ def _sky(scene, prepared) -> dict:
                                "suns": float(sky.solid_angle_sr[suns].sum())},
             "power_share_of_suns": share,
             "per_sky": sky.stats,
-            "portals": "none: every source is linked to the whole scene (UsdLux.PortalLight is not read)"}
+            "portals": _portals(scene, prepared)}
+
+
+def _portals(scene, prepared) -> dict:
+    """The sky portals (PortalLight) as area sources, and what they spared."""
+    ps = prepared.portals
+    if ps is None or not len(ps):
+        return {"count": 0, "why_not": "the scene has no UsdLux.PortalLight: every sky cell is linked to the "
+                "whole scene, the interior included"}
+    inside = ps.interior_patch[:-len(ps.portal)] if ps.interior_patch is not None and len(ps.portal) else np.zeros(0, bool)
+    area = prepared.hierarchy.patches.area[:len(inside)]
+    return {"count": len(ps), "sources": int(len(ps.portal)), "portals": ps.report(),
+            "interior_area_share": float(area[inside].sum() / max(area.sum(), 1e-300)) if len(inside) else 0.0,
+            "why": "the sky is seen from inside only through the portals: each is an area source of the sky it "
+                   "passes in (suns stay distant sources); the sky's cells light only what sees the sky otherwise"}
 
 
 def _cutouts(scene, prepared) -> dict:

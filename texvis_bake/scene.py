@@ -210,6 +210,30 @@ class Cutout:
 
 
 @dataclass
+class Portal:
+    """An opening through which the skies light an interior (UsdLux PortalLight).
+
+    ``corners`` (4,3) float64: the rectangle's corners, m, counter-clockwise seen from the side
+    the light goes to (so their normal, ``normal``, points into the interior: the light
+    transmits along it, the PortalLight's local -Z).
+    """
+
+    name: str
+    corners: np.ndarray
+
+    @property
+    def normal(self) -> np.ndarray:
+        c = self.corners
+        n = np.cross(c[2] - c[0], c[3] - c[1])
+        return n / np.linalg.norm(n)
+
+    @property
+    def area(self) -> float:
+        c = self.corners
+        return 0.5 * float(np.linalg.norm(np.cross(c[2] - c[0], c[3] - c[1])))
+
+
+@dataclass
 class Scene:
     """Triangles in world space, meters, with per-triangle object/material ids.
 
@@ -232,6 +256,8 @@ class Scene:
                      ``corner_uv0``); None for an opaque surface
     translucent_materials list[str]  materials with opacity < 1 and no cut-off: treated opaque
     cameras          list[Camera]
+    skies            list[Sky]      distant environments (DomeLight)
+    portals          list[Portal]   openings the skies light the interior through (PortalLight)
     """
 
     source: str
@@ -259,6 +285,7 @@ class Scene:
     skies: list = field(default_factory=list)
     material_cutout: list = field(default_factory=list)
     translucent_materials: list = field(default_factory=list)
+    portals: list = field(default_factory=list)
 
     def __post_init__(self):
         m = len(self.material_names)
@@ -358,6 +385,7 @@ class SceneBuilder:
         self.cameras: list[Camera] = []
         self.directional = DirectionalLights()
         self.skies: list[Sky] = []
+        self.portals: list[Portal] = []
         self.notes: list[str] = []
         self.up_axis = "Y"
         self.meters_per_unit = 1.0
@@ -479,6 +507,16 @@ class SceneBuilder:
         u, _, vt = np.linalg.svd(rot)
         self.skies.append(Sky(name, rad, u @ vt, texture))      # the rotation part only
 
+    def add_portal(self, name: str, corners) -> None:
+        """A sky portal (see :class:`Portal`): a planar, non-degenerate rectangle; validated here."""
+        c = np.asarray(corners, dtype=np.float64).reshape(4, 3)
+        if not np.all(np.isfinite(c)) or np.abs(c).max() > MAX_COORDINATE_M:
+            raise ReadError(self.source, "portal corners must be finite", name)
+        portal = Portal(name, c)
+        if not portal.area > 0:
+            raise ReadError(self.source, "portal has no area (width or height 0)", name)
+        self.portals.append(portal)
+
     def build(self, coincident: str = "merge") -> Scene:
         """The validated scene; ``coincident`` ("merge" or "keep"): see ``LoadOptions``."""
         cat = lambda parts, shape, dtype: (np.concatenate(parts).astype(dtype, copy=False)  # noqa: E731
@@ -537,7 +575,8 @@ class SceneBuilder:
             material_albedo_texture=list(self._albedo_texture),
             material_albedo_factor=np.asarray(self._albedo_factor).reshape(-1, 3),
             corner_uv0=uv0, corner_uv1=uv1, cameras=list(self.cameras), skies=list(self.skies),
-            material_cutout=list(self._cutout), translucent_materials=list(self.translucent))
+            material_cutout=list(self._cutout), translucent_materials=list(self.translucent),
+            portals=list(self.portals))
 
     def _corner_uvs(self, parts: list) -> np.ndarray | None:
         """(t,3,2) of all meshes (NaN for meshes without), or None when no mesh has any."""

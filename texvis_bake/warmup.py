@@ -40,6 +40,12 @@ def warm_up(progress=None) -> dict:
         job = BakeJob(scene="<warm-up room>", output=str(Path(tmp) / "room.usdc"), solver=SolverConfig(t_max=1e9))
         run_bake(job, scene=scene)
         times["bake"] = round(time.perf_counter() - t0, 2)
+    # Sky portals' ray test (the warm-up room has no sky): compiled with the types bakes pass.
+    import numpy as np
+
+    from .prepare.portals import _crossed
+
+    _crossed(np.zeros((1, 3)), np.ones((1, 3)), np.zeros((1, 4, 3)), np.ones((1, 3)))
     return {"seconds": times, "kernels_compiled": compiled_kernels()}
 
 

@@ -39,7 +39,7 @@ from ..prepare.hierarchy import CLUSTER
 from ..prepare.raytrace import tangent_frame
 from ..solve.formfactor import point_polygon_buf
 from ..solve.kernels import cone_cosine
-from ..solve.links import VIS_DEFERRED, VIS_FULL, VIS_PARTIAL
+from ..solve.links import VIS_DEFERRED, VIS_FULL, VIS_PARTIAL, portal_blocked
 
 # A cluster emitter with more emitting patches than this keeps the solver's smooth value.
 MAX_CLUSTER_POLYGONS = 16
@@ -103,6 +103,8 @@ class EmitterTables:
     poff: np.ndarray
     plist: np.ndarray
     conv_source: np.ndarray
+    portal_weight: np.ndarray       # (P,8): per row of a sky portal's source, its weight (see _portal_weight)
+    portal_tables: np.ndarray       # (s,3,T,T): the portal sources' direction tables
 
 
 def _emitter_tables(sol, links) -> tuple[EmitterTables, np.ndarray]:
@@ -156,6 +158,24 @@ def _emitter_tables(sol, links) -> tuple[EmitterTables, np.ndarray]:
                 src = np.array([nd.patch[cl.emit]])
             r = prow[src]
             conv[r[r >= 0]] = 1
+    # Sky portals' sources: their weight depends on the direction to each point, so
+    # their parts are gathered part by part (each seen from its own centre), like a
+    # convolution source's.
+    pwt = np.zeros((len(verts), 8))
+    ps = sol.prepared.portals
+    ptab = np.zeros((1, 3, 2, 2))
+    if ps is not None and len(ps.nodes):
+        row_patch = np.concatenate([patches, nd.patch[parts]])
+        src = row_patch - int(ps.patches[0])
+        rows = np.nonzero((src >= 0) & (src < len(ps.patches)))[0]
+        k = src[rows]
+        fr = ps.frame[ps.portal[k]]
+        pwt[rows, 0] = 1.0
+        pwt[rows, 1:4] = fr[:, 0]
+        pwt[rows, 4:7] = fr[:, 1]
+        pwt[rows, 7] = k
+        conv[rows[rows < len(patches)]] = 1
+        ptab = np.ascontiguousarray(ps.tables, dtype=np.float64)
     ok = np.zeros(n, dtype=bool)
     ok[elem] = True
     ok[clusters] = True
@@ -164,7 +184,7 @@ def _emitter_tables(sol, links) -> tuple[EmitterTables, np.ndarray]:
     gatherable[em] &= ok[links.emit[em]]
     c = np.ascontiguousarray
     return EmitterTables(c(verts), nverts, c(normal), c(centre), c(exitance), elem_row, patch_row, whole, slot,
-                         poff, c(plist, dtype=np.int64), conv), gatherable
+                         poff, c(plist, dtype=np.int64), conv, pwt, ptab), gatherable
 
 
 # ---------------------------------------------------------------------------- kernels
@@ -180,9 +200,37 @@ def _hash01(a, b, c):
 
 
 @njit(cache=True)
-def _polygon(r, full, i, y, n, buf, pverts, pnv, pnormal, pcentre, pexit, h_out, g, g_w, g_ref):
+def _portal_weight(wt, ptab, dx, dy, dz, out):
+    """The weight per colour channel (prepare.portals.PortalSources.weights), into ``out`` (3,),
+    of a portal source's row ``wt`` = (1, side a (3), side b (3), its tables' index) for light
+    travelling along (dx, dy, dz): its tables ``ptab[index]`` read bilinearly
+    (prepare.portals.read_table)."""
+    ln = np.sqrt(dx * dx + dy * dy + dz * dz)
+    out[:] = 0.0
+    if ln <= 0.0:
+        return
+    a = (dx * wt[1] + dy * wt[2] + dz * wt[3]) / ln
+    b = (dx * wt[4] + dy * wt[5] + dz * wt[6]) / ln
+    t = ptab.shape[-1]
+    u = min(max((a + 1.0) * 0.5 * t - 0.5, 0.0), t - 1.0)
+    v = min(max((b + 1.0) * 0.5 * t - 0.5, 0.0), t - 1.0)
+    i0 = min(int(u), t - 2)
+    j0 = min(int(v), t - 2)
+    fu = u - i0
+    fv = v - j0
+    k = int(wt[7])
+    for c in range(3):
+        m = ptab[k, c]
+        out[c] = ((m[i0, j0] * (1 - fv) + m[i0, j0 + 1] * fv) * (1 - fu)
+                  + (m[i0 + 1, j0] * (1 - fv) + m[i0 + 1, j0 + 1] * fv) * fu)
+
+
+@njit(cache=True)
+def _polygon(r, full, i, y, n, buf, pverts, pnv, pnormal, pcentre, pexit, pwt, ptab, h_out, g, g_w, g_ref):
     """Polygon row ``r`` seen from point ``i``: proven visible, its light is added to
-    ``h_out[i]``; else it is a group, written at row ``g``. Returns 1 for a group, else 0."""
+    ``h_out[i]``; else it is a group, written at row ``g``. Returns 1 for a group, else 0.
+    A row of a sky portal's source (``pwt[r, 0] > 0``) carries its weight of the direction from
+    its centre to the point (prepare.portals)."""
     ce = pcentre[r]
     ne = pnormal[r]
     if (y[0] - ce[0]) * ne[0] + (y[1] - ce[1]) * ne[1] + (y[2] - ce[2]) * ne[2] <= 0.0:
@@ -190,19 +238,25 @@ def _polygon(r, full, i, y, n, buf, pverts, pnv, pnormal, pcentre, pexit, h_out,
     f = point_polygon_buf(y, n, pverts[r], pnv[r], buf)
     if f <= 0.0:
         return 0
+    w = buf[7]                     # the polygon clip's scratch, free again
+    w[:] = 1.0
+    if pwt[r, 0] > 0.0:
+        _portal_weight(pwt[r], ptab, y[0] - ce[0], y[1] - ce[1], y[2] - ce[2], w)
+        if w[0] <= 0.0 and w[1] <= 0.0 and w[2] <= 0.0:
+            return 0
     if full:
         for ch in range(3):
-            h_out[i, ch] += f * pexit[r, ch]
+            h_out[i, ch] += f * pexit[r, ch] * w[ch]
         return 0
     for ch in range(3):
-        g_w[g, ch] = f * pexit[r, ch]
+        g_w[g, ch] = f * pexit[r, ch] * w[ch]
     g_ref[g] = r
     return 1
 
 
 @njit(cache=True)
 def _walk(i, x, nrm, leaf, parent, loff, lemit, lvis, elem_row, patch_row, whole, slot, poff, plist,
-          conv, pverts, pnv, pnormal, pcentre, pexit, ddir, dirr, dhalf, h_out, g0, g_w, g_ref):
+          conv, pverts, pnv, pnormal, pcentre, pexit, ddir, dirr, dhalf, pwt, ptab, h_out, g0, g_w, g_ref):
     """The links of point ``i``'s leaf and its ancestors. The links to parts of one emitting
     patch partition it (one link covers each pair of points), so their exact form factors sum to
     the patch's: such parts are merged into one polygon per patch (visible for certain only when
@@ -242,7 +296,7 @@ def _walk(i, x, nrm, leaf, parent, loff, lemit, lvis, elem_row, patch_row, whole
                 if sl >= 0:          # a cluster covers its patches whole
                     for k in range(poff[sl], poff[sl + 1]):
                         ng += _polygon(plist[k], full, i, y, n, buf, pverts, pnv, pnormal, pcentre, pexit,
-                                       h_out, g0 + ng, g_w, g_ref)
+                                       pwt, ptab, h_out, g0 + ng, g_w, g_ref)
                 continue
             pr = patch_row[e]
             if whole[e] == 0 and conv[pr] == 0:
@@ -257,11 +311,11 @@ def _walk(i, x, nrm, leaf, parent, loff, lemit, lvis, elem_row, patch_row, whole
                     merged_full[n_merged] = full
                     n_merged += 1
                     continue
-            ng += _polygon(r, full, i, y, n, buf, pverts, pnv, pnormal, pcentre, pexit, h_out, g0 + ng,
+            ng += _polygon(r, full, i, y, n, buf, pverts, pnv, pnormal, pcentre, pexit, pwt, ptab, h_out, g0 + ng,
                            g_w, g_ref)
         node = parent[node]
     for j in range(n_merged):
-        ng += _polygon(merged[j], merged_full[j], i, y, n, buf, pverts, pnv, pnormal, pcentre, pexit, h_out,
+        ng += _polygon(merged[j], merged_full[j], i, y, n, buf, pverts, pnv, pnormal, pcentre, pexit, pwt, ptab, h_out,
                        g0 + ng, g_w, g_ref)
     return ng
 
@@ -290,12 +344,12 @@ def _bound(leaf, parent, loff, lemit, elem_row, slot, poff):
 
 @njit(cache=True, parallel=True)
 def _walk_points(x, nrm, leaf, parent, loff, lemit, lvis, elem_row, patch_row, whole, slot, poff, plist,
-                 conv, pverts, pnv, pnormal, pcentre, pexit, ddir, dirr, dhalf, gstart, h_out, groups, g_w, g_ref):
+                 conv, pverts, pnv, pnormal, pcentre, pexit, ddir, dirr, dhalf, pwt, ptab, gstart, h_out, groups, g_w, g_ref):
     """_walk for every point: its groups from row ``gstart[i]`` (room for :func:`_bound` of
     them), their number into ``groups``, the proven-visible light added to ``h_out``."""
     for i in prange(x.shape[0]):
         groups[i] = _walk(i, x, nrm, leaf, parent, loff, lemit, lvis, elem_row, patch_row, whole, slot, poff,
-                          plist, conv, pverts, pnv, pnormal, pcentre, pexit, ddir, dirr, dhalf, h_out, gstart[i],
+                          plist, conv, pverts, pnv, pnormal, pcentre, pexit, ddir, dirr, dhalf, pwt, ptab, h_out, gstart[i],
                           g_w, g_ref)
 
 
@@ -501,7 +555,7 @@ def prepare_gather(sol, rays_per_point: int, seed: int = 1) -> FinalGather | Non
     dhalf = np.ascontiguousarray(np.asarray(dl.half_angle, dtype=np.float64).reshape(-1)) if nd_dir else np.zeros(1)
     tables = (np.ascontiguousarray(nd.parent[:n], dtype=np.int64), loff, lemit, lvis, et.elem_row, et.patch_row,
               et.whole, et.slot, et.poff, et.plist, et.conv_source, et.verts, et.nverts, et.normal, et.centre,
-              et.exitance, ddir, dirr, dhalf)
+              et.exitance, ddir, dirr, dhalf, et.portal_weight, et.portal_tables)
     # The gathered links' smooth field, shaded with the solution's own corner sharing (so that
     # subtracting it removes exactly their share of the solution's field).
     sol.corner_index()
@@ -533,7 +587,8 @@ def _cast(fg: FinalGather, rays, x, nn, g_point, g_ref, gstart, wl, k, pid, far,
     g_local = np.arange(len(g_point)) - np.repeat(gstart[:-1], groups)
     _rays(x, nn, g_point, g_local, g_ref, g_m, r0[:-1], t[11], t[12], t[13], t[16], fg.half_angle, seed, pid,
           far, eps, origins, targets, kern)
-    blocked = rays.occluded(origins, targets) if nr else np.zeros(0, dtype=bool)
+    stop = portal_blocked(fg.sol.prepared.directional, np.repeat(g_ref, g_m)) if nr else None
+    blocked = rays.occluded(origins, targets, stop) if nr else np.zeros(0, dtype=bool)
     sums = _visible_sums(g_m, r0[:-1], blocked, kern)
     n_pts = len(gstart) - 1
     ray_point = np.repeat(g_point, g_m)

@@ -13,7 +13,9 @@ same ratio) to 25k / 50k / 100k / 200k triangles and fits the growth exponent of
 against the triangle count (log-log least squares).
 
 Without scene arguments it bakes the shared interiors ``../shared/scenes/bathroom_usd`` and
-``white_room_usd`` (relative to the repository) when they are there.
+``white_room_usd`` (relative to the repository) when they are there. ``--daylight`` adds the
+daylight interiors (:func:`daylight_scenes`: two generated rooms with PortalLights, the classroom
+and the white room under a sky), written into ``OUT/daylight_scenes``.
 """
 from __future__ import annotations
 
@@ -240,10 +242,33 @@ def print_table(result: dict) -> None:
         print(f"\n{name} scaling (total bake time): {sizes}; growth exponent {s['exponent_total']:.2f}")
 
 
+def daylight_scenes(out_dir: Path) -> list[Path]:
+    """The daylight interiors, written into ``out_dir``: the generated living room (cut-out plants
+    before two windows under a textured sky) and blinds office (a low sun through venetian
+    blinds) of :mod:`.daylight`, with their PortalLights, and, when the shared scenes are there,
+    the classroom and the white room under a sky (:mod:`.classroom`, :mod:`.white_room_sky`)."""
+    from .classroom import DEFAULT_SRC as CLASSROOM
+    from .classroom import classroom_usd
+    from .daylight import write_daylight_scenes
+    from .white_room_sky import DEFAULT_SRC as WHITE_ROOM
+    from .white_room_sky import white_room_sky_usd
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = write_daylight_scenes(out_dir)
+    if (CLASSROOM / "scene.xml").is_file():
+        paths.append(classroom_usd(CLASSROOM, out_dir / "classroom.usda"))
+    if WHITE_ROOM.is_file():
+        paths.append(white_room_sky_usd(WHITE_ROOM, out_dir / "white_room_sky.usda"))
+    return paths
+
+
 def main(scenes: list[str], out: str | None, quality: str, scaling: bool, spp: int, mitsuba: bool,
-         indirect: str = "rays", final_gather: str = "on") -> int:
+         indirect: str = "rays", final_gather: str = "on", daylight: bool = False) -> int:
     from ..errors import ConfigError
 
+    out_dir = Path(out) if out else ROOT / "out" / "bench_scenes"
+    if daylight:
+        scenes = [*scenes, *(str(p) for p in daylight_scenes(out_dir / "daylight_scenes"))]
     paths = [Path(s) for s in scenes] if scenes else [p for p in DEFAULT_SCENES if p.is_file()]
     if not paths:
         raise ConfigError("bench scenes: no scene given and the shared interiors are not at "
@@ -251,7 +276,6 @@ def main(scenes: list[str], out: str | None, quality: str, scaling: bool, spp: i
     for p in paths:
         if not p.is_file():
             raise ConfigError(f"bench scenes: {p}: file not found")
-    out_dir = Path(out) if out else ROOT / "out" / "bench_scenes"
     out_dir.mkdir(parents=True, exist_ok=True)
     methods = tuple(m.strip() for m in indirect.split(",") if m.strip())
     for m in methods:

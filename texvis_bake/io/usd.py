@@ -607,8 +607,7 @@ class _UsdReader:
             self._dome(prim, name)
             return
         elif prim.IsA(UsdLux.PortalLight):
-            # A portal guides a renderer's sampling of the dome; it emits nothing itself.
-            self.builder.note(name, "PortalLight ignored: the sky's sources are linked to the whole scene")
+            self._portal(prim, name)
             return
         else:
             self._unsupported(prim, "this light type is not supported by the radiosity solver yet")
@@ -651,6 +650,21 @@ class _UsdReader:
         world = self._world(prim)
         direction = -world[2, :3]  # emits along its local -Z
         self.builder.add_directional(name, direction, e_perp, math.radians(angle) / 2)
+
+    def _portal(self, prim, name: str) -> None:
+        """PortalLight: a width x height rectangle in its local XY plane through which the skies
+        light what lies on its local -Z side (the direction it transmits light)."""
+        light = self.UsdLux.PortalLight(prim)
+        w = float(_get(light.GetWidthAttr(), self.time, 1.0))
+        h = float(_get(light.GetHeightAttr(), self.time, 1.0))
+        self._check_size(name, w, h)
+        # Counter-clockwise seen from -Z: the corners' normal is the direction of transmission.
+        local = np.array([[w / 2, -h / 2, 0.0], [-w / 2, -h / 2, 0.0], [-w / 2, h / 2, 0.0], [w / 2, h / 2, 0.0]])
+        world = self._world(prim)
+        corners = _transform(local, world)
+        if np.linalg.det(world[:3, :3]) < 0:
+            corners = corners[::-1]
+        self.builder.add_portal(name, corners * self.mpu)
 
     def _dome(self, prim, name: str) -> None:
         """DomeLight / DomeLight_1: radiance = the light's radiance x its lat-long texture, in

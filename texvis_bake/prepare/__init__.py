@@ -10,6 +10,7 @@ from ..scene import Scene
 from .hierarchy import Hierarchy, build_hierarchy
 from .lights import Directional
 from .patches import build_patches
+from .portals import PortalSources, add_portal_nodes, portal_sources, sky_only_through_portals
 from .raytrace import RayScene
 from .sides import drop_enclosed, probe_sides
 from .sky import SkySources, sky_sources
@@ -24,6 +25,7 @@ class Prepared:
     seconds: float
     enclosed_patches_dropped: int = 0
     sky: SkySources | None = None        # the skies' distant sources: the last rows of ``directional``
+    portals: PortalSources | None = None  # the skies seen through the scene's portals, as area sources
 
     def close(self) -> None:
         self.rays.close()
@@ -45,4 +47,18 @@ def prepare(scene: Scene, threads: int = 0, sky_quality_factor: float = 1.0, sky
     patches, enclosed = drop_enclosed(patches)
     h = build_hierarchy(patches, dirl.direction)
     h.diagonal_m = scene.diagonal() or 1.0
-    return Prepared(scene, h, rays, dirl, time.perf_counter() - t0, enclosed, sky)
+    portals = None
+    if scene.portals and len(sky):
+        portals = portal_sources(scene.portals, sky.diffuse_maps, rays)
+        portals.interior_patch = sky_only_through_portals(h.patches, rays, portals)
+        add_portal_nodes(h, portals)
+        # The sky's cells reach the interior through the portals only: their rays stop there.
+        dirl.portal_blocked = np.concatenate([np.zeros(len(dl), dtype=bool), ~sky.is_sun])
+        rays.portals = portals
+        for name, seen in zip(portals.names, portals.open_fraction):
+            if seen == 0.0:
+                scene.notes.append(f"{name}: PortalLight sees no sky on its outer side (local +Z) and passes no "
+                                   "light: is it turned the wrong way (it transmits along its local -Z)?")
+    elif scene.portals:
+        scene.notes.append(f"{scene.portals[0].name}: PortalLight without a DomeLight: no sky to pass in")
+    return Prepared(scene, h, rays, dirl, time.perf_counter() - t0, enclosed, sky, portals)

@@ -146,6 +146,8 @@ class RayScene:
         self.rays_cast = 0
         self.cutout_rays = 0
         self.cutout_rays_passed = 0
+        # Sky portals (prepare.portals.PortalSources): they stop only the rays asked to stop there.
+        self.portals = None
 
     @classmethod
     def for_scene(cls, scene, threads: int = 0) -> "RayScene":
@@ -242,26 +244,39 @@ class RayScene:
                 blocked[rest] = tri >= 0
         return blocked
 
-    def occluded_where(self, origins: np.ndarray, targets: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    def occluded_where(self, origins: np.ndarray, targets: np.ndarray, mask: np.ndarray,
+                       stop_at_portals: np.ndarray | None = None) -> np.ndarray:
         """(k,) bool: for rows with ``mask``, whether something lies strictly between origin and
-        target; other rows False. Avoids copying the unmasked rows."""
+        target; other rows False. Avoids copying the unmasked rows. Rows with ``stop_at_portals``
+        (k,) bool count as blocked also where they cross a sky portal (rays toward sky cells)."""
         o, d, t, idx = _compact_segments(origins, targets, mask, self.shift, self.epsilon_m)
         out = np.zeros(len(origins), dtype=bool)
         if len(idx):
             out[idx] = self._occluded_shifted(o, d, t)
-        return out
+        return self._stopped_at_portals(out, origins, targets, mask & stop_at_portals
+                                        if stop_at_portals is not None else None)
 
-    def occluded(self, origins: np.ndarray, targets: np.ndarray) -> np.ndarray:
+    def occluded(self, origins: np.ndarray, targets: np.ndarray,
+                 stop_at_portals: np.ndarray | None = None) -> np.ndarray:
         """(k,) bool: something lies strictly between each origin and target (endpoints excluded
-        by ``epsilon_m``)."""
+        by ``epsilon_m``); ``stop_at_portals`` as in :meth:`occluded_where`."""
         o, d, t, ok = _segments(origins, targets, self.shift, self.epsilon_m)
         out = np.zeros(len(origins), dtype=bool)
         if not np.any(ok):
             return out
         if ok.all():             # the usual case: no copies of the rays
-            return self._occluded_shifted(o, d, t)
-        out[ok] = self._occluded_shifted(o[ok], d[ok], t[ok])
-        return out
+            out = self._occluded_shifted(o, d, t)
+        else:
+            out[ok] = self._occluded_shifted(o[ok], d[ok], t[ok])
+        return self._stopped_at_portals(out, origins, targets, stop_at_portals)
+
+    def _stopped_at_portals(self, blocked: np.ndarray, origins, targets, rows: np.ndarray | None) -> np.ndarray:
+        if rows is None or self.portals is None or not len(self.portals):
+            return blocked
+        sel = np.nonzero(rows & ~blocked)[0]
+        if len(sel):
+            blocked[sel] = self.portals.crossed(origins[sel], targets[sel])
+        return blocked
 
     def intersect(self, origins: np.ndarray, dirs: np.ndarray, tmax: np.ndarray | float | None = None):
         """First hits: (triangle (k,) int64, -1 for none; distance (k,) float64; u, v (k,) float64)."""

@@ -49,6 +49,9 @@ class SkySources:
     is_sun: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
     sky: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     stats: list = field(default_factory=list)
+    #: Per sky, the reading its cells were made from, suns removed: ((h,2h,3) radiance at the
+    #: cell centres of a uniform lat-long grid in the sky's frame, world_from_sky (3,3)).
+    diffuse_maps: list = field(default_factory=list)
 
     def __len__(self) -> int:
         return len(self.direction)
@@ -145,6 +148,7 @@ def sky_sources(skies: list[Sky], quality_factor: float = 1.0, count: int = 0) -
         if total <= 0:
             out.stats.append({"sky": sky.name, "sources": 0, "suns": 0, "power_share_suns": 0.0,
                               "rings": 0, "texture": sky.texture})
+            out.diffuse_maps.append((rad, sky.world_from_sky))
             continue
         mean = total / (4 * math.pi)
         suns = []
@@ -167,6 +171,7 @@ def sky_sources(skies: list[Sky], quality_factor: float = 1.0, count: int = 0) -
                 suns.append(_sun_cone(rad[sel], omega[sel], dirs[sel], lum[sel], h))
                 rad = rad.copy()
                 rad[sel] = 0.0
+        out.diffuse_maps.append((rad, sky.world_from_sky))
         want = count or max(8, int(round(SOURCES_MEDIUM * math.sqrt(quality_factor))))
         rings = max(2, 2 * int(math.ceil(math.sqrt(want * math.pi / 4) / 2)))
         level = 0

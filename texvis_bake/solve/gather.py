@@ -71,7 +71,7 @@ PUSH = _build_push_matrices()
 
 @njit(cache=True)
 def gather(recv, emit, transfer, shape, emit_w, b_node, split_elem, first_child, e_directional,
-           kind, bins, bin_w, n_dirs, n_nodes, cluster_row, n_clusters):
+           kind, bins, bin_w, n_dirs, n_nodes, cluster_row, n_clusters, tint):
     """Irradiance at every element's 4 samples from element emitters and directional light
     (n,4,3), from cluster emitters (n,4,3), and at every cluster's direction bins
     (n_clusters,26,3), a cluster ``i`` in row ``cluster_row[i]`` (only clusters have rows: they
@@ -80,7 +80,8 @@ def gather(recv, emit, transfer, shape, emit_w, b_node, split_elem, first_child,
 
     An emitter that is a split element (``split_elem``) is read as ``sum_c emit_w[l,c] B[child c]``:
     the transfer-weighted mean of its children, so that bright parts near the receiver count as
-    such. Otherwise the emitter's mean radiosity is used.
+    such. Otherwise the emitter's mean radiosity is used. ``tint`` (L,3) colours each link's
+    transfer (a sky portal's light by direction; 1 elsewhere).
     """
     irr = np.zeros((n_nodes, 4, 3))
     irr_a = np.zeros((n_nodes, 4, 3))
@@ -106,6 +107,8 @@ def gather(recv, emit, transfer, shape, emit_w, b_node, split_elem, first_child,
         else:
             for c in range(3):
                 src[c] = e_directional[-e - 1, c]
+        for c in range(3):
+            src[c] *= tint[li, c]
         if kind[r] == 1:
             # A cluster keeps irradiance per direction bin (see prepare.directions.link_bins).
             row = cluster_row[r]

@@ -82,15 +82,38 @@ def visibility(h: Hierarchy, rays: RayScene, recv: np.ndarray, emit: np.ndarray,
         np.ascontiguousarray(recv, dtype=np.int64), np.ascontiguousarray(emit, dtype=np.int64),
         nd.samples[:n], nd.sample_n[:n], emission[0][:n], emission[1][:n], dirs, half,
         n_rays, rays.epsilon_m, 4.0 * h.diagonal_m)
-    blocked = rays.occluded_where(o, t, app)
+    blocked = rays.occluded_where(o, t, app, stop_at_portals(dirl, emit, n_rays))
     return kernels.reduce_visibility(blocked, app, kern, es, n_rays)
 
 
+def portal_blocked(dirl: Directional, emit: np.ndarray) -> np.ndarray | None:
+    """(L,) bool: links whose emitter is a source stopped by sky portals (a sky cell); None when
+    there is none."""
+    pb = dirl.portal_blocked
+    if pb is None or not pb.any():
+        return None
+    emit = np.asarray(emit, dtype=np.int64)
+    return (emit < 0) & pb[np.where(emit < 0, -emit - 1, 0)]
+
+
+def stop_at_portals(dirl: Directional, emit: np.ndarray, n_rays: int) -> np.ndarray | None:
+    """(L * n_rays,) bool: the rays (``n_rays`` per link, in link order) that stop at portals."""
+    cell = portal_blocked(dirl, emit)
+    return None if cell is None else np.repeat(cell, n_rays)
+
+
 def blocker_candidates_for(h: Hierarchy, recv: np.ndarray, emit: np.ndarray, dirl: Directional) -> np.ndarray:
-    """(L,) bool: shaft culling finds a possible blocker (False = proven fully visible)."""
+    """(L,) bool: shaft culling finds a possible blocker (False = proven fully visible). Links
+    from sources that sky portals stop are never proven: the shafts do not see portals."""
     nd = h.nodes
     n = nd.n
     dirs = dirl.direction if len(dirl) else np.zeros((1, 3))
+    cand = _blocker_candidates(h, recv, emit, dirl, nd, n, dirs)
+    cell = portal_blocked(dirl, emit)
+    return cand if cell is None else cand | cell
+
+
+def _blocker_candidates(h, recv, emit, dirl, nd, n, dirs):
     return blocker_candidates(
         np.ascontiguousarray(recv, dtype=np.int64), np.ascontiguousarray(emit, dtype=np.int64),
         nd.kind[:n], nd.lo[:n], nd.hi[:n], nd.normal[:n], nd.centre[:n], nd.first_child[:n],
@@ -128,7 +151,7 @@ def cluster_distant_visibility(h: Hierarchy, rays: RayScene, recv: np.ndarray, l
         nd.patch_lo, nd.patch_hi, pt.verts, pt.nverts, pt.normal, pt.area,
         np.ascontiguousarray(dirl.direction, dtype=np.float64), np.ascontiguousarray(dirl.half_angle, dtype=np.float64),
         n_rays, rays.epsilon_m, 4.0 * h.diagonal_m)
-    blocked = rays.occluded_where(o, t, app)
+    blocked = rays.occluded_where(o, t, app, stop_at_portals(dirl, -1 - np.asarray(light, dtype=np.int64), n_rays))
     app = app.reshape(-1, n_rays)
     seen = (app & ~blocked.reshape(-1, n_rays)).sum(axis=1)
     cast = app.sum(axis=1)

@@ -36,7 +36,7 @@ from ..prepare.raytrace import RayScene
 from .convolution.decide import R_ENERGY
 from .kernels import source_terms
 from .links import (VIS_DEFERRED, VIS_FULL, VIS_NONE, VIS_PARTIAL, blocker_candidates_for, cluster_distant_visibility,
-                    fine_means, geometric_terms, visibility)
+                    fine_means, geometric_terms, portal_blocked, visibility)
 
 BATCH = 200_000
 # A cluster whose bounding box has a diagonal below 2 sqrt(area_min) is a leaf of refinement: its
@@ -72,6 +72,9 @@ class Links:
     # on the light through clusters, set for the final link set of a pass; None: gain 1.
     leaf_gain: np.ndarray | None = None
     leaf_gain_a: np.ndarray | None = None
+    # (L,3) float32 colour of the transfer per link (a sky portal's light by direction,
+    # prepare.portals); None: all 1.
+    tint: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.recv)
@@ -79,7 +82,7 @@ class Links:
     def nbytes(self) -> int:
         """Bytes held by the per-link arrays."""
         arrays = [self.recv, self.emit, self.f, self.f_dev, self.f_hi, self.v, self.vis, self.ew, self.shape,
-                  self.bins, self.bin_w] + ([self.scale] if self.scale is not None else [])
+                  self.bins, self.bin_w] + [a for a in (self.scale, self.tint) if a is not None]
         return int(sum(a.nbytes for a in arrays))
 
     @staticmethod
@@ -93,13 +96,21 @@ class Links:
         if any(p.scale is not None for p in parts):
             out.scale = np.concatenate([p.scale if p.scale is not None else np.ones(len(p), np.float32)
                                         for p in parts])
+        if any(p.tint is not None for p in parts):
+            out.tint = np.concatenate([p.tint if p.tint is not None else np.ones((len(p), 3), np.float32)
+                                       for p in parts])
         return out
 
     def take(self, mask: np.ndarray) -> "Links":
         return Links(self.recv[mask], self.emit[mask], self.f[mask], self.f_dev[mask],
                      self.f_hi[mask], self.v[mask], self.vis[mask], self.ew[mask], self.shape[mask],
                      self.bins[mask], self.bin_w[mask],
-                     None if self.scale is None else self.scale[mask])
+                     None if self.scale is None else self.scale[mask],
+                     tint=None if self.tint is None else self.tint[mask])
+
+    def tints(self) -> np.ndarray:
+        """(L,3) float32: ``tint``, or ones."""
+        return self.tint if self.tint is not None else np.ones((len(self), 3), np.float32)
 
     def transfer(self) -> np.ndarray:
         """F * V (times the energy normalisation) per link; deferred links carry nothing yet."""
@@ -267,6 +278,8 @@ class Refiner:
         r, e, hint, rho = r[live], e[live], hint[live], rho[live]
         st.evaluated += len(r)
         f, f_dev, f_hi, shape, curved = geometric_terms(self.h, r, e, self.dirl, self.emission())
+        self._cull_sky_cells_inside(r, e, f, f_dev, f_hi)
+        tint = self._portal_directions(r, e, f, f_dev, f_hi)
         culled = f_hi <= 0
         st.culled += int(culled.sum())
         b, rng = self._source(e, r)
@@ -309,7 +322,7 @@ class Refiner:
         unknown &= e < 0
         st.unknown_visibility += int(unknown.sum())
         cand = Links(r, e, f.astype(np.float32), f_dev.astype(np.float32), f_hi.astype(np.float32),
-                     v.astype(np.float32), vis, ew, shape, no_bins, no_w)
+                     v.astype(np.float32), vis, ew, shape, no_bins, no_w, tint=tint)
         # The error bound does not depend on V, so which links are accepted here does not depend
         # on the sampled rays. A link about to be accepted with sampled visibility gets its V from
         # 16 fresh rays, independent of the 4 that were cast: re-casting only where the 4 were
@@ -323,7 +336,7 @@ class Refiner:
         if np.any(recheck) and thr.n_rays < 16:
             v[recheck], vis[recheck], ew[recheck], _ = self._sampled(r[recheck], e[recheck], 16)
             cand = Links(r, e, f.astype(np.float32), f_dev.astype(np.float32), f_hi.astype(np.float32),
-                     v.astype(np.float32), vis, ew, shape, no_bins, no_w)
+                         v.astype(np.float32), vis, ew, shape, no_bins, no_w, tint=tint)
             st.rays_links += int(recheck.sum())
         conv = np.zeros(len(r), dtype=bool)
         stop = np.zeros(len(r), dtype=bool)
@@ -338,11 +351,15 @@ class Refiner:
                 st.rays_links += int(stop.sum())
             st.smooth_shadow_stops += int(stop.sum())
         occluded = vis == VIS_NONE
-        good = need_v & ((err <= thr.eps_max) | low | stop) & ~conv & ~(unknown & self.splittable(r))
+        # Unknown visibility opens the receiver only where the link could matter: below eps it is
+        # accepted as it would be at area_min (V = 1 either way; a sky cell grazing a wall split
+        # every wall element to area_min for nothing).
+        good = need_v & ((err <= thr.eps_max) | low | stop) & ~conv & ~(unknown & self.splittable(r) & ~low)
         # A cluster that sees a directional light in part is opened, whatever the bound says:
         # its push to the members by their normals would light the unseen ones (a room's whole
         # floor from the sky through its window, the outer faces of its walls inside it).
         good &= ~(distant_cluster & self.splittable(r) & ~low & (v > 0) & (v < 1) & (vis != VIS_FULL))
+        good &= ~(self._sky_cells_mixed(r, e) & self.splittable(r))
         st.dropped_occluded += int((good & occluded).sum())
         accept = dark | (good & ~occluded)
         split = need_v & ~good & ~conv
@@ -397,6 +414,54 @@ class Refiner:
             kids_r.append(a), kids_e.append(b2), kids_h.append(hh)
             st.split_emitter += int(do_e.sum())
         return accepted, (np.concatenate(kids_r), np.concatenate(kids_e), np.concatenate(kids_h))
+
+    def _cull_sky_cells_inside(self, r, e, f, f_dev, f_hi) -> None:
+        """No transfer from sky cells to receivers that see the sky only through portals
+        (:mod:`texvis_bake.prepare.portals`): the portals bring that light in."""
+        ps = self.rays.portals
+        cell = portal_blocked(self.dirl, e) if ps is not None else None
+        if cell is None or not cell.any():
+            return
+        idx = np.nonzero(cell)[0]
+        inside = idx[ps.interior_nodes(self.h, r[idx])[0]]
+        f[inside] = 0.0
+        f_dev[inside] = 0.0
+        f_hi[inside] = 0.0
+
+    def _portal_directions(self, r, e, f, f_dev, f_hi) -> np.ndarray | None:
+        """Links from a sky portal carry its weight of the direction between their ends
+        (:mod:`texvis_bake.prepare.portals`): its luminance on the transfer, its colour as the
+        link's tint (returned, (L,3), or None when no link is from a portal); how much it varies
+        over the link joins the bounds, so a link is refined where the weight changes."""
+        ps = self.rays.portals
+        if ps is None or len(ps.nodes) == 0:
+            return None
+        rows, w, w_hi, w_lo, colour = ps.link_weights(self.h, r, e)
+        if len(rows) == 0:
+            return None
+        tint = np.ones((len(r), 3), np.float32)
+        tint[rows] = colour
+        f0 = f[rows].copy()
+        f[rows] = f0 * w
+        f_dev[rows] = f_dev[rows] * w_hi + f0 * (w_hi - w_lo)
+        # The bound also covers the weight's spread: a link whose ends see the portal across a
+        # step of the sky (the horizon) is opened even when its visibility is only sampled.
+        f_hi[rows] = f_hi[rows] * (2.0 * w_hi - w_lo)
+        return tint
+
+    def _sky_cells_mixed(self, r, e) -> np.ndarray:
+        """(L,) bool: links from sky cells to clusters holding both patches that see the sky only
+        through portals and patches that see it directly: opened whatever their bound, so that
+        the first are culled instead of sharing the cluster's light (and the final gather's rays
+        at every texel below it)."""
+        ps = self.rays.portals
+        cell = portal_blocked(self.dirl, e) if ps is not None else None
+        out = np.zeros(len(r), dtype=bool)
+        if cell is None or not cell.any():
+            return out
+        idx = np.nonzero(cell & (self.h.nodes.kind[r] == CLUSTER))[0]
+        out[idx] = ps.interior_nodes(self.h, r[idx])[1]
+        return out
 
     def _sampled(self, r, e, n_rays):
         """Sampled visibility of pairs: (V, state, emitter sample weights, unknown). Rays that

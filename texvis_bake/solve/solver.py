@@ -137,7 +137,7 @@ def _leaf_form_factors(h, links: Links, dirl: Directional, textures: ConvTexture
     cl_row, n_cl = h.cluster_rows()
     irr, irr_a, irr_dir = gather(links.recv, links.emit, links.transfer(), links.shape, links.ew, ones, split_elem,
                                  nd.first_child[:n], np.zeros((1, 3)), nd.kind[:n], links.bins, links.bin_w,
-                                 len(DIRS), n, cl_row, n_cl)
+                                 len(DIRS), n, cl_row, n_cl, np.ones((len(links), 3), np.float32))
     out = []
     zero = np.zeros_like(irr)
     for part, part_a, part_dir, g, ga in ((irr, zero, np.zeros_like(irr_dir), 1.0, 0.0), (zero, irr_a, irr_dir, 0.0, 1.0)):
@@ -213,6 +213,7 @@ def _iterate(state: _State, links: Links, dirl: Directional, tol_abs: float, max
     n = nd.n
     order, par, child_index, is_leaf, split_elem = _tables(state.h)
     transfer = links.transfer()
+    tint = links.tints()
     irr_total = np.zeros((n, 4, 3))
     irr_total_a = np.zeros((n, 4, 3))
     cl_row, n_cl = state.h.cluster_rows()
@@ -229,7 +230,7 @@ def _iterate(state: _State, links: Links, dirl: Directional, tol_abs: float, max
             state.b[:] = b_in
         irr, irr_a, irr_dir = gather(links.recv, links.emit, transfer, links.shape, links.ew, state.b,
                                      split_elem, nd.first_child[:n], e_dir, nd.kind[:n], links.bins,
-                                     links.bin_w, len(DIRS), n, cl_row, n_cl)
+                                     links.bin_w, len(DIRS), n, cl_row, n_cl, tint)
         tex = textures.leaf_irradiance(state.b, dirl, n) if textures else np.zeros((n, 3))
         sweeps += 1
         return float(push_pull(order, par, nd.kind[:n], nd.nverts[:n], nd.normal[:n], child_index, is_leaf,
@@ -366,6 +367,7 @@ def solve(prepared: Prepared, cfg: SolverConfig, progress=None, budget: Budget |
                                               min(1.0, 4.0 * params.eps_max_w_m2 / params.display_white_w_m2),
                                               params.area_min_m2),
                           CutoutBlockers.of(prepared.scene, h.patches, prepared.rays.alpha))
+        decider.portals = prepared.portals
     textures = ConvTextures()
     refiner = Refiner(h, prepared.rays, dirl, thr, decider)
     refiner.budget = budget
@@ -376,8 +378,10 @@ def solve(prepared: Prepared, cfg: SolverConfig, progress=None, budget: Budget |
     # Emitters only: one sweep with no links gives B = exitance, pulled up.
     _iterate(state, links, dirl, np.inf, 1)
     root = h.root
-    fr = np.array([root] + [root] * len(dirl), dtype=np.int64)
-    fe = np.array([root] + [-1 - j for j in range(len(dirl))], dtype=np.int64)
+    # The tree's self-link, each directional light, and each sky portal (a root of its own).
+    portals = prepared.portals.nodes if prepared.portals is not None else np.zeros(0, np.int64)
+    fr = np.array([root] + [root] * (len(dirl) + len(portals)), dtype=np.int64)
+    fe = np.array([root] + [-1 - j for j in range(len(dirl))] + [int(p) for p in portals], dtype=np.int64)
     fh = np.full(len(fr), VIS_PARTIAL, dtype=np.int8)
     rays_before = prepared.rays.rays_cast
 
@@ -530,7 +534,7 @@ def _rays_indirect(prepared: Prepared, cfg: SolverConfig, params: ResolvedParame
         tr = merge_transports(tr, more)
     res = sum_bounces(tr, nd.rho[:n][rows], reflected, cfg.tolerance * params.display_white_w_m2,
                       cfg.max_bounces, budget, progress=lambda b, f: say(
-                          f"indirect light: bounce {b + 1}", fraction=f))
+                          f"indirect light: bounce {b + 1}", fraction=f), area_leaf=nd.area[:n][rows])
     add = np.zeros((n, 3))
     add[rows] = res.b_leaf
     state.b_samples[rows] += res.b_leaf[:, None, :]
@@ -544,12 +548,13 @@ def _rays_indirect(prepared: Prepared, cfg: SolverConfig, params: ResolvedParame
     inner = nd.n_children[:n] > 0
     add[inner] = power[inner] / np.maximum(area[inner], 1e-300)[:, None]
     state.b += add
-    stats.residual_rel = res.last_bounce_w_m2 / params.display_white_w_m2
+    stats.residual_rel = res.residual_w_m2 / params.display_white_w_m2
     stats.indirect = {
         "method": "rays", "rays_per_leaf": int(tr.rays_per_leaf), "receivers": int(len(tr.receivers)),
         "rays": int(tr.rays_cast), "rays_landing": int(len(tr.hit_leaf)),
-        "bounces": int(res.bounces), "max_bounces": int(cfg.max_bounces),
-        "last_bounce_rel": float(stats.residual_rel), "bytes": int(tr.nbytes), **first,
+        "bounces": int(res.bounces), "max_bounces": int(cfg.max_bounces), "krylov_steps": int(res.krylov_steps),
+        "residual_rel": float(stats.residual_rel), "converged": bool(res.converged), "trapped": bool(res.trapped),
+        "decay_per_bounce": round(float(res.decay), 5), "bytes": int(tr.nbytes), **first,
         **stats.indirect,
         "seconds_tracing": float(tr.seconds), "seconds_bounces": float(res.seconds)}
     stats.seconds_iterate += time.perf_counter() - t0

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from numba import njit, prange
@@ -317,42 +317,157 @@ def split_for_indirect(prepared, alpha: float, area_min_m2: float, seed: int,
 @dataclass
 class IndirectResult:
     """Indirect radiosity (L,3) W/m^2 per leaf (rows of ``RayTransport.leaves``) and how it was
-    reached."""
+    reached: ``bounces`` applications of the transport (plain bounces, then Krylov steps), of
+    which ``krylov_steps`` GMRES steps; ``residual_w_m2`` the largest change one more bounce
+    would make at any leaf (b - (I - A) x, measured); ``converged`` whether that is within the
+    tolerance; ``trapped`` when light does not decay (reflectance-1 enclosures), summed to
+    ``max_bounces`` like the references' paths."""
 
     b_leaf: np.ndarray
     bounces: int
-    last_bounce_w_m2: float
+    residual_w_m2: float
     seconds: float
-    stats: dict = field(default_factory=dict)
+    krylov_steps: int = 0
+    converged: bool = True
+    trapped: bool = False
+    decay: float = 0.0
+
+    @property
+    def last_bounce_w_m2(self) -> float:
+        return self.residual_w_m2
+
+
+#: Plain bounces before the rest of the series goes to GMRES (a sunlit patch's first bounces
+#: are far from the slowly decaying mode that a Krylov space captures in a few steps).
+PLAIN_BOUNCES = 6
+#: Krylov vectors kept per GMRES cycle (float32, L x 3 each).
+KRYLOV_RESTART = 16
+#: A power ratio between successive bounces at or above this is light that does not decay.
+TRAPPED_DECAY = 0.999
 
 
 def sum_bounces(tr: RayTransport, rho_leaf: np.ndarray, reflected_leaf: np.ndarray, tol_abs: float,
-                max_bounces: int, budget: Budget | None = None, progress=None) -> IndirectResult:
-    """Indirect light at every leaf: the sum of bounces 2..max_bounces+1 of the light whose first
-    reflection is ``reflected_leaf`` (L,3) W/m^2 (the direct light's reflected radiosity),
-    with leaf reflectances ``rho_leaf`` (L,3). Stops once a bounce changes no leaf by more than
-    ``tol_abs`` W/m^2. ``progress(bounces, fraction)``, if given, is called after each bounce;
-    the fraction is how far the largest change has fallen on a log scale toward ``tol_abs``."""
+                max_bounces: int, budget: Budget | None = None, progress=None,
+                area_leaf: np.ndarray | None = None) -> IndirectResult:
+    """Indirect light at every leaf, x = sum over k >= 1 of A^k r: every bounce after the first
+    reflection ``r = reflected_leaf`` (L,3) W/m^2 (the direct light's reflected radiosity),
+    A = rho M the ray transport with leaf reflectances ``rho_leaf`` (L,3).
+
+    The first bounces are summed plainly; while the series still moves after ``PLAIN_BOUNCES``
+    the rest is the solution of (I - A) x = A r, found by restarted GMRES from the partial sum
+    (each Krylov step is one application of A, the cost of a bounce; inner product weighted by
+    ``area_leaf`` (L,) m^2, i.e. by power). It stops once the residual A r - (I - A) x (what one
+    more bounce of the partial sum would add) changes no leaf by more than ``tol_abs`` W/m^2,
+    or after ``max_bounces`` applications. In a room whose light decays slowly (0.97-0.99 of
+    the power per bounce) plain bounces leave most of the tail unsummed at 64; GMRES sums it in
+    a few tens of steps. Light that does not decay at all (a closed reflectance-1 enclosure:
+    I - A is singular) is summed plainly to ``max_bounces``, as far as the references' paths go.
+    ``progress(applications, fraction)``, if given, is called after each application; the
+    fraction is how far the residual has fallen on a log scale toward ``tol_abs``."""
     t0 = time.perf_counter()
-    first = None
     rho_r = np.ascontiguousarray(rho_leaf[tr.receivers])
-    total = np.zeros_like(reflected_leaf)
-    current = np.ascontiguousarray(reflected_leaf, dtype=np.float64)
-    bounces = 0
-    last = 0.0
-    while bounces < max_bounces:
-        nxt = np.zeros_like(total)
-        nxt[tr.receivers] = rho_r * tr.mean_hit_radiosity(current)
-        total += nxt
-        bounces += 1
-        last = float(nxt.max()) if len(nxt) else 0.0
-        current = nxt
-        if last <= tol_abs:
-            break
+    shape = reflected_leaf.shape
+    area = np.ones(shape[0]) if area_leaf is None else np.asarray(area_leaf, dtype=np.float64)
+    applications = 0
+
+    def bounce(v: np.ndarray) -> np.ndarray:
+        nonlocal applications
+        out = np.zeros(shape)
+        out[tr.receivers] = rho_r * tr.mean_hit_radiosity(v)
+        applications += 1
+        return out
+
+    first_resid = None
+
+    def report(resid: float) -> None:
+        nonlocal first_resid
         if budget is not None:
             budget.check("summing indirect bounces")
         if progress is not None:
-            first = last if first is None else first
-            span = math.log(first / tol_abs) if first > tol_abs > 0 else 0.0
-            progress(bounces, math.log(first / last) / span if span > 0 and last > 0 else 0.0)
-    return IndirectResult(total, bounces, last, time.perf_counter() - t0)
+            first_resid = resid if first_resid is None else first_resid
+            span = math.log(first_resid / tol_abs) if first_resid > tol_abs > 0 else 0.0
+            progress(applications, math.log(first_resid / resid) / span if span > 0 and resid > 0 else 0.0)
+
+    def power(v: np.ndarray) -> float:
+        return float((np.abs(v).sum(axis=1) * area).sum())
+
+    total = np.zeros(shape)
+    current = np.ascontiguousarray(reflected_leaf, dtype=np.float64)
+    b_first = None                           # A r, the right-hand side
+    decay = 0.0
+    resid = 0.0
+    while applications < max_bounces:
+        nxt = bounce(current)
+        b_first = nxt if b_first is None else b_first
+        total += nxt
+        resid = float(np.abs(nxt).max()) if nxt.size else 0.0
+        p0, p1 = power(current), power(nxt)
+        decay = p1 / p0 if p0 > 0 else 0.0
+        current = nxt
+        if resid <= tol_abs:
+            return IndirectResult(total, applications, resid, time.perf_counter() - t0, decay=decay)
+        report(resid)
+        if applications >= PLAIN_BOUNCES and decay < TRAPPED_DECAY:
+            break
+    else:
+        # max_bounces plain bounces: the residual is the next bounce, which we have not made.
+        return IndirectResult(total, applications, resid, time.perf_counter() - t0, converged=False,
+                              trapped=decay >= TRAPPED_DECAY, decay=decay)
+    if decay >= TRAPPED_DECAY:
+        while applications < max_bounces:
+            current = bounce(current)
+            total += current
+            report(float(np.abs(current).max()))
+        return IndirectResult(total, applications, float(np.abs(current).max()), time.perf_counter() - t0,
+                              converged=False, trapped=True, decay=decay)
+    # GMRES on (I - A) x = b from the partial sum x: its residual b - (I - A) x is the next bounce.
+    w = np.sqrt(np.maximum(area, 1e-12 * max(float(area.mean()), 1e-300)))[:, None]
+    x = total
+    r_true = bounce(current)                 # b - (I - A) x for the partial sum: the next bounce
+    krylov = 0
+    best = (float(np.abs(r_true).max()), x)
+    while True:
+        resid = float(np.abs(r_true).max())
+        if resid < best[0]:
+            best = (resid, x)
+        if resid <= tol_abs or applications >= max_bounces:
+            break
+        report(resid)
+        r = r_true * w
+        beta = float(np.linalg.norm(r))
+        m = min(KRYLOV_RESTART, max_bounces - applications)
+        if not np.isfinite(beta) or beta == 0.0 or m < 1:
+            break
+        # Reduction of the weighted residual that would bring the largest change within the
+        # tolerance if it shrank in proportion; the true residual is measured at each restart.
+        goal = 0.5 * tol_abs / resid
+        basis = [(r / beta).astype(np.float32)]
+        hess = np.zeros((m + 1, m))
+        y = np.zeros(0)
+        k_done = 0
+        for j in range(m):
+            v = basis[j].astype(np.float64) / w
+            u = (v - bounce(v)) * w                      # (I - A) v, weighted
+            krylov += 1
+            for i in range(j + 1):
+                hess[i, j] = float(np.vdot(basis[i], u))
+                u -= hess[i, j] * basis[i]
+            hess[j + 1, j] = float(np.linalg.norm(u))
+            k_done = j + 1
+            e1 = np.zeros(k_done + 1)
+            e1[0] = beta
+            y, *_ = np.linalg.lstsq(hess[:k_done + 1, :k_done], e1, rcond=None)
+            est = float(np.linalg.norm(e1 - hess[:k_done + 1, :k_done] @ y))
+            if hess[j + 1, j] <= 1e-14 * beta or est <= goal * beta:
+                break
+            basis.append((u / hess[j + 1, j]).astype(np.float32))
+        step = np.zeros(shape)
+        for yi, bi in zip(y, basis[:k_done]):
+            step += yi * bi
+        x = x + step / w
+        del basis
+        # b - (I - A) x, with b = A r the first bounce: measured, one more application.
+        r_true = b_first - x + bounce(x)
+    resid, x = best
+    return IndirectResult(x, applications, resid, time.perf_counter() - t0, krylov_steps=krylov,
+                          converged=resid <= tol_abs, decay=decay)

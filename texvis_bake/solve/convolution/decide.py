@@ -141,6 +141,7 @@ class Decider:
         self.c_fft = fft_cost_constant()
         self.stats = DecideStats()
         self._outline: dict[int, tuple] = {}
+        self.portals = None          # prepare.portals.PortalSources: their bins are not sources here
 
     def eligible_source(self, e: np.ndarray) -> np.ndarray:
         """(L,) bool: distant lights (not the cells of a sky: see prepare.lights.Directional),
@@ -152,6 +153,9 @@ class Decider:
         if self.dirl.convolution is not None and np.any(out):
             out[out] = self.dirl.convolution[-e[out] - 1]
         out[el] = nd.kind[e[el]] != CLUSTER
+        if self.portals is not None and len(self.portals.nodes) and np.any(el):
+            # A portal's bin emits by direction: its texture would need the weights too.
+            out[el] &= self.portals.source_of_nodes(self.h, e[el]) < 0
         if not hasattr(self, "_light_cluster"):
             pt = self.h.patches
             emits = np.concatenate([[0], np.cumsum(pt.exitance.max(axis=1) > 0)])
