@@ -340,7 +340,7 @@ class IndirectResult:
 #: Plain bounces before the rest of the series goes to GMRES (a sunlit patch's first bounces
 #: are far from the slowly decaying mode that a Krylov space captures in a few steps).
 PLAIN_BOUNCES = 6
-#: Krylov vectors kept per GMRES cycle (float32, L x 3 each).
+#: Krylov vectors kept per GMRES cycle (float64, L x 3 each).
 KRYLOV_RESTART = 16
 #: A power ratio between successive bounces at or above this is light that does not decay.
 TRAPPED_DECAY = 0.999
@@ -360,8 +360,10 @@ def sum_bounces(tr: RayTransport, rho_leaf: np.ndarray, reflected_leaf: np.ndarr
     more bounce of the partial sum would add) changes no leaf by more than ``tol_abs`` W/m^2,
     or after ``max_bounces`` applications. In a room whose light decays slowly (0.97-0.99 of
     the power per bounce) plain bounces leave most of the tail unsummed at 64; GMRES sums it in
-    a few tens of steps. Light that does not decay at all (a closed reflectance-1 enclosure:
-    I - A is singular) is summed plainly to ``max_bounces``, as far as the references' paths go.
+    a few tens of steps. A GMRES cycle that does not halve the largest change (light that
+    hardly decays in a few places: reflectance-1 mouldings) hands over to plain bounces from its
+    answer. Light that does not decay at all (a closed reflectance-1 enclosure: I - A is
+    singular) is summed plainly to ``max_bounces``, as far as the references' paths go.
     ``progress(applications, fraction)``, if given, is called after each application; the
     fraction is how far the residual has fallen on a log scale toward ``tol_abs``."""
     t0 = time.perf_counter()
@@ -426,6 +428,7 @@ def sum_bounces(tr: RayTransport, rho_leaf: np.ndarray, reflected_leaf: np.ndarr
     r_true = bounce(current)                 # b - (I - A) x for the partial sum: the next bounce
     krylov = 0
     best = (float(np.abs(r_true).max()), x)
+    plain = False
     while True:
         resid = float(np.abs(r_true).max())
         if resid < best[0]:
@@ -433,6 +436,11 @@ def sum_bounces(tr: RayTransport, rho_leaf: np.ndarray, reflected_leaf: np.ndarr
         if resid <= tol_abs or applications >= max_bounces:
             break
         report(resid)
+        if plain:
+            # x <- b + A x: the residual becomes A r, as plain bounces shrink it.
+            x = x + r_true
+            r_true = bounce(r_true)
+            continue
         r = r_true * w
         beta = float(np.linalg.norm(r))
         m = min(KRYLOV_RESTART, max_bounces - applications)
@@ -441,12 +449,12 @@ def sum_bounces(tr: RayTransport, rho_leaf: np.ndarray, reflected_leaf: np.ndarr
         # Reduction of the weighted residual that would bring the largest change within the
         # tolerance if it shrank in proportion; the true residual is measured at each restart.
         goal = 0.5 * tol_abs / resid
-        basis = [(r / beta).astype(np.float32)]
+        basis = [r / beta]
         hess = np.zeros((m + 1, m))
         y = np.zeros(0)
         k_done = 0
         for j in range(m):
-            v = basis[j].astype(np.float64) / w
+            v = basis[j] / w
             u = (v - bounce(v)) * w                      # (I - A) v, weighted
             krylov += 1
             for i in range(j + 1):
@@ -460,7 +468,8 @@ def sum_bounces(tr: RayTransport, rho_leaf: np.ndarray, reflected_leaf: np.ndarr
             est = float(np.linalg.norm(e1 - hess[:k_done + 1, :k_done] @ y))
             if hess[j + 1, j] <= 1e-14 * beta or est <= goal * beta:
                 break
-            basis.append((u / hess[j + 1, j]).astype(np.float32))
+            u /= hess[j + 1, j]
+            basis.append(u)
         step = np.zeros(shape)
         for yi, bi in zip(y, basis[:k_done]):
             step += yi * bi
@@ -468,6 +477,9 @@ def sum_bounces(tr: RayTransport, rho_leaf: np.ndarray, reflected_leaf: np.ndarr
         del basis
         # b - (I - A) x, with b = A r the first bounce: measured, one more application.
         r_true = b_first - x + bounce(x)
+        # A cycle that does not halve the largest change is stalling on light that hardly
+        # decays (reflectance-1 fixtures): plain bounces from here shrink it steadily.
+        plain = float(np.abs(r_true).max()) > 0.5 * resid
     resid, x = best
     return IndirectResult(x, applications, resid, time.perf_counter() - t0, krylov_steps=krylov,
                           converged=resid <= tol_abs, decay=decay)
