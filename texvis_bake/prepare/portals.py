@@ -4,16 +4,15 @@ From inside a room the sky is seen only through its openings. A ``UsdLux.PortalL
 (a rectangle whose normal points into the interior, :class:`~texvis_bake.scene.Portal`), and
 here it becomes an area source the hierarchy handles as it handles a RectLight: one polygon,
 linked from where the room sees it, refined where its light varies, its shadows (mullions,
-frames, plants) sampled or convolved like any area light's. Without portals every sky cell is a
+frames, plants) sampled like any area light's. Without portals every sky cell is a
 distant source linked to the whole scene, and a room seeing the sky through a window is refined
 against each of them (1,303 cells for a textured sky at medium).
 
 * **Emission.** The light through a portal comes from the directions in which it sees the sky:
   through a window in a wall, from above the horizon, so mostly down onto the floor, and from
-  near the horizon (a tree line, a parapet: dark) onto the far wall. A Lambertian portal would
-  send half of it to the ceiling, and a few smooth direction bins still smear the horizon's step
-  over the far wall (both measured on the living-room benchmark: the far wall 6-8 x too bright).
-  So each portal passes its light by a table of direction: with (a, b) the components of the
+  near the horizon (a tree line, a parapet: dark) onto the far wall; a Lambertian portal would
+  send half of it to the ceiling, and smooth direction bins smear the step at the horizon. So
+  each portal passes its light by a table of direction: with (a, b) the components of the
   travel direction along the portal's two sides (cosine-distributed directions are uniform over
   that disc), a ``TABLE`` x ``TABLE`` grid over [-1, 1]^2 holds the mean of L V over samples of
   the portal's points and its outward hemisphere (L the sky's radiance, V 0 where the scene
