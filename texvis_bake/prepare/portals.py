@@ -185,7 +185,7 @@ class PortalSources:
                         np.ascontiguousarray(self.normal, dtype=np.float64))
 
     def report(self) -> list[dict]:
-        return [{"name": n, "area_m2": round(float(a), 6), "normal": [round(float(x), 6) for x in nrm],
+        return [{"name": n, "area_m2": round(float(a), 6), "normal": [round(float(x), 6) + 0.0 for x in nrm],
                  "mean_radiance_w_m2_sr": [round(float(x), 6) for x in r], "open_fraction": round(float(f), 4),
                  "sources": int((self.portal == i).sum())}
                 for i, (n, a, nrm, r, f) in enumerate(zip(self.names, self.area, self.normal, self.mean_radiance,
