@@ -281,42 +281,17 @@ def window_room_sky(path: Path) -> None:
 def foliage(path: Path) -> None:
     import sys
 
-    import OpenImageIO as oiio
-
     sys.path.insert(0, str(HERE.parent))
-    from texvis_bake.bench.foliage import leaf_texture, plant_cards
+    from texvis_bake.bench.foliage import leaf_material, plant_cards, write_leaf_png
 
     root = "/foliage"
     stage = _new_stage(path, "A potted plant of alpha-cut-out leaf cards under a RectLight. Meters.", 1.0, root)
     png = path.with_name("foliage_leaves.png")
-    img = leaf_texture(256)
-    out = oiio.ImageOutput.create(str(png))
-    spec = oiio.ImageSpec(img.shape[1], img.shape[0], 4, oiio.UINT8)
-    spec.attribute("DateTime", "")
-    out.open(str(png), spec)
-    out.write_image(img)
-    out.close()
+    write_leaf_png(png)
     floor_m = _material(stage, root, "floor", (0.55, 0.55, 0.52))
     pot_m = _material(stage, root, "pot", (0.55, 0.3, 0.2))
     stem_m = _material(stage, root, "stem", (0.3, 0.25, 0.12))
-    leaves = UsdShade.Material.Define(stage, f"{root}/materials/leaves")
-    sh = UsdShade.Shader.Define(stage, f"{root}/materials/leaves/preview")
-    sh.CreateIdAttr("UsdPreviewSurface")
-    reader = UsdShade.Shader.Define(stage, f"{root}/materials/leaves/st_reader")
-    reader.CreateIdAttr("UsdPrimvarReader_float2")
-    reader.CreateInput("varname", Sdf.ValueTypeNames.Token).Set("st")
-    tex = UsdShade.Shader.Define(stage, f"{root}/materials/leaves/texture")
-    tex.CreateIdAttr("UsdUVTexture")
-    tex.CreateInput("file", Sdf.ValueTypeNames.Asset).Set(f"./{png.name}")
-    tex.CreateInput("sourceColorSpace", Sdf.ValueTypeNames.Token).Set("sRGB")
-    tex.CreateInput("st", Sdf.ValueTypeNames.Float2).ConnectToSource(reader.ConnectableAPI(), "result")
-    tex.CreateOutput("rgb", Sdf.ValueTypeNames.Float3)
-    tex.CreateOutput("a", Sdf.ValueTypeNames.Float)
-    sh.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).ConnectToSource(tex.ConnectableAPI(), "rgb")
-    sh.CreateInput("opacity", Sdf.ValueTypeNames.Float).ConnectToSource(tex.ConnectableAPI(), "a")
-    sh.CreateInput("opacityThreshold", Sdf.ValueTypeNames.Float).Set(0.5)
-    sh.CreateInput("roughness", Sdf.ValueTypeNames.Float).Set(1.0)
-    leaves.CreateSurfaceOutput().ConnectToSource(sh.ConnectableAPI(), "surface")
+    leaves = leaf_material(stage, f"{root}/materials/leaves", f"./{png.name}")
     _quad_mesh(stage, f"{root}/floor", [[(-1.5, 0, -1.5), (1.5, 0, -1.5), (1.5, 0, 1.5), (-1.5, 0, 1.5)]], floor_m,
                inward_to=(0, 1, 0))
     _oriented_box(stage, f"{root}/pot", (-0.15, 0.0, -0.15), (0.15, 0.35, 0.15), pot_m, drop_bottom=True)

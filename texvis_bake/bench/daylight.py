@@ -378,6 +378,8 @@ def write_stage(kit: MeshKit, out: Path, comment: str, camera, sky_texture: str,
     camera ``camera`` (eye, target)."""
     from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdShade, Vt
 
+    from .foliage import leaf_material
+
     stage = Usd.Stage.CreateNew(str(out))
     stage.SetMetadata("comment", comment)
     UsdGeom.SetStageMetersPerUnit(stage, 1.0)
@@ -394,25 +396,7 @@ def write_stage(kit: MeshKit, out: Path, comment: str, camera, sky_texture: str,
         mat.CreateSurfaceOutput().ConnectToSource(sh.ConnectableAPI(), "surface")
         mats[name] = mat
     if leaves_png:
-        mat = UsdShade.Material.Define(stage, f"{root}/materials/leaves")
-        sh = UsdShade.Shader.Define(stage, f"{root}/materials/leaves/preview")
-        sh.CreateIdAttr("UsdPreviewSurface")
-        reader = UsdShade.Shader.Define(stage, f"{root}/materials/leaves/st_reader")
-        reader.CreateIdAttr("UsdPrimvarReader_float2")
-        reader.CreateInput("varname", Sdf.ValueTypeNames.Token).Set("st")
-        tex = UsdShade.Shader.Define(stage, f"{root}/materials/leaves/texture")
-        tex.CreateIdAttr("UsdUVTexture")
-        tex.CreateInput("file", Sdf.ValueTypeNames.Asset).Set(leaves_png)
-        tex.CreateInput("sourceColorSpace", Sdf.ValueTypeNames.Token).Set("sRGB")
-        tex.CreateInput("st", Sdf.ValueTypeNames.Float2).ConnectToSource(reader.ConnectableAPI(), "result")
-        tex.CreateOutput("rgb", Sdf.ValueTypeNames.Float3)
-        tex.CreateOutput("a", Sdf.ValueTypeNames.Float)
-        sh.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).ConnectToSource(tex.ConnectableAPI(), "rgb")
-        sh.CreateInput("opacity", Sdf.ValueTypeNames.Float).ConnectToSource(tex.ConnectableAPI(), "a")
-        sh.CreateInput("opacityThreshold", Sdf.ValueTypeNames.Float).Set(0.5)
-        sh.CreateInput("roughness", Sdf.ValueTypeNames.Float).Set(1.0)
-        mat.CreateSurfaceOutput().ConnectToSource(sh.ConnectableAPI(), "surface")
-        mats["leaves"] = mat
+        mats["leaves"] = leaf_material(stage, f"{root}/materials/leaves", leaves_png)
     for name, pts, faces, material, double in kit.parts:
         mesh = UsdGeom.Mesh.Define(stage, f"{root}/geometry/{name}")
         mesh.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(pts.astype(np.float32)))
@@ -474,41 +458,29 @@ def write_daylight_scenes(out_dir: Path, portals: bool = True) -> list[Path]:
     leaf texture) into ``out_dir``; returns their paths. ``portals``: a PortalLight in each
     window opening (the living room's in its outer face, the office's on the room's side of its
     blinds), as a lighting TD authors them."""
-    import OpenImageIO as oiio
-
     from ..io.images import write_exr
-    from .foliage import leaf_texture
+    from .foliage import write_leaf_png
     from .sky import cloudy_sky_map, sky_map
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     png = out_dir / "daylight_leaves.png"
-    img = leaf_texture(256)
-    o = oiio.ImageOutput.create(str(png))
-    spec = oiio.ImageSpec(img.shape[1], img.shape[0], 4, oiio.UINT8)
-    spec.attribute("DateTime", "")
-    o.open(str(png), spec)
-    o.write_image(img)
-    o.close()
+    write_leaf_png(png)
+    rooms = [("living_room_sky", "living_room_sky.exr", living_room, lambda sun: cloudy_sky_map(sun, h=256, sun_over_zenith=600.0),
+              "A living room ({:,} triangles) lit through two windows by a textured sky with a sun, cut-out "
+              "plants before them: texvis_bake.bench.daylight", False, f"./{png.name}"),
+             ("blinds_office", "blinds_office_sky.exr", blinds_office, lambda sun: sky_map(sun, h=256, sun_radius_deg=0.0),
+              "An office ({:,} triangles) lit by a low sun through venetian blinds and a clear sky: "
+              "texvis_bake.bench.daylight", True, None)]
     paths = []
-    kit = MeshKit()
-    info = living_room(kit)
-    sky = out_dir / "living_room_sky.exr"
-    write_exr(sky, cloudy_sky_map(info["sun_to"], h=256, sun_over_zenith=600.0), overwrite=True)
-    paths.append(write_stage(kit, out_dir / "living_room_sky.usda",
-                             f"A living room ({kit.triangles():,} triangles) lit through two windows by a "
-                             "textured sky with a sun, cut-out plants before them: texvis_bake.bench.daylight",
-                             info["camera"], f"./{sky.name}", None, f"./{png.name}",
-                             info["portals"] if portals else ()))
-    kit = MeshKit()
-    info = blinds_office(kit)
-    sky = out_dir / "blinds_office_sky.exr"
-    write_exr(sky, sky_map(info["sun_to"], h=256, sun_radius_deg=0.0), overwrite=True)
-    paths.append(write_stage(kit, out_dir / "blinds_office.usda",
-                             f"An office ({kit.triangles():,} triangles) lit by a low sun through venetian "
-                             "blinds and a clear sky: texvis_bake.bench.daylight",
-                             info["camera"], f"./{sky.name}", (info["sun_to"], 10.0), None,
-                             info["portals"] if portals else ()))
+    for name, sky_file, build, sky_of, comment, distant_sun, leaves in rooms:
+        kit = MeshKit()
+        info = build(kit)
+        sky = out_dir / sky_file
+        write_exr(sky, sky_of(info["sun_to"]), overwrite=True)
+        paths.append(write_stage(kit, out_dir / f"{name}.usda", comment.format(kit.triangles()), info["camera"],
+                                 f"./{sky.name}", (info["sun_to"], 10.0) if distant_sun else None, leaves,
+                                 info["portals"] if portals else ()))
     return paths
 
 

@@ -55,3 +55,43 @@ def plant_cards(n_cards: int = 10, seed: int = 4, base=(0.0, 0.4, 0.0)) -> np.nd
         cards.append([o - 0.5 * size * side, o + 0.5 * size * side,
                       o + 0.5 * size * side + size * up, o - 0.5 * size * side + size * up])
     return np.asarray(cards)
+
+
+def write_leaf_png(path) -> None:
+    """Write :func:`leaf_texture` (256 x 256 RGBA) to ``path`` as a PNG with no time stamp (the
+    same bytes every time)."""
+    import OpenImageIO as oiio
+
+    img = leaf_texture(256)
+    out = oiio.ImageOutput.create(str(path))
+    spec = oiio.ImageSpec(img.shape[1], img.shape[0], 4, oiio.UINT8)
+    spec.attribute("DateTime", "")
+    out.open(str(path), spec)
+    out.write_image(img)
+    out.close()
+
+
+def leaf_material(stage, path: str, texture: str):
+    """A UsdPreviewSurface material at ``path`` whose colour and opacity read the RGBA leaf
+    texture ``texture`` (an asset path) through ``st``, cut out below opacity 0.5."""
+    from pxr import Sdf, UsdShade
+
+    mat = UsdShade.Material.Define(stage, path)
+    sh = UsdShade.Shader.Define(stage, f"{path}/preview")
+    sh.CreateIdAttr("UsdPreviewSurface")
+    reader = UsdShade.Shader.Define(stage, f"{path}/st_reader")
+    reader.CreateIdAttr("UsdPrimvarReader_float2")
+    reader.CreateInput("varname", Sdf.ValueTypeNames.Token).Set("st")
+    tex = UsdShade.Shader.Define(stage, f"{path}/texture")
+    tex.CreateIdAttr("UsdUVTexture")
+    tex.CreateInput("file", Sdf.ValueTypeNames.Asset).Set(texture)
+    tex.CreateInput("sourceColorSpace", Sdf.ValueTypeNames.Token).Set("sRGB")
+    tex.CreateInput("st", Sdf.ValueTypeNames.Float2).ConnectToSource(reader.ConnectableAPI(), "result")
+    tex.CreateOutput("rgb", Sdf.ValueTypeNames.Float3)
+    tex.CreateOutput("a", Sdf.ValueTypeNames.Float)
+    sh.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).ConnectToSource(tex.ConnectableAPI(), "rgb")
+    sh.CreateInput("opacity", Sdf.ValueTypeNames.Float).ConnectToSource(tex.ConnectableAPI(), "a")
+    sh.CreateInput("opacityThreshold", Sdf.ValueTypeNames.Float).Set(0.5)
+    sh.CreateInput("roughness", Sdf.ValueTypeNames.Float).Set(1.0)
+    mat.CreateSurfaceOutput().ConnectToSource(sh.ConnectableAPI(), "surface")
+    return mat

@@ -278,7 +278,7 @@ class Refiner:
         r, e, hint, rho = r[live], e[live], hint[live], rho[live]
         st.evaluated += len(r)
         f, f_dev, f_hi, shape, curved = geometric_terms(self.h, r, e, self.dirl, self.emission())
-        self._cull_sky_cells_inside(r, e, f, f_dev, f_hi)
+        cells_mixed = self._sky_cells_through_portals(r, e, f, f_dev, f_hi)
         tint = self._portal_directions(r, e, f, f_dev, f_hi)
         culled = f_hi <= 0
         st.culled += int(culled.sum())
@@ -359,7 +359,7 @@ class Refiner:
         # its push to the members by their normals would light the unseen ones (a room's whole
         # floor from the sky through its window, the outer faces of its walls inside it).
         good &= ~(distant_cluster & self.splittable(r) & ~low & (v > 0) & (v < 1) & (vis != VIS_FULL))
-        good &= ~(self._sky_cells_mixed(r, e) & self.splittable(r))
+        good &= ~(cells_mixed & self.splittable(r))
         st.dropped_occluded += int((good & occluded).sum())
         accept = dark | (good & ~occluded)
         split = need_v & ~good & ~conv
@@ -415,18 +415,25 @@ class Refiner:
             st.split_emitter += int(do_e.sum())
         return accepted, (np.concatenate(kids_r), np.concatenate(kids_e), np.concatenate(kids_h))
 
-    def _cull_sky_cells_inside(self, r, e, f, f_dev, f_hi) -> None:
-        """No transfer from sky cells to receivers that see the sky only through portals
-        (:mod:`texvis_bake.prepare.portals`): the portals bring that light in."""
+    def _sky_cells_through_portals(self, r, e, f, f_dev, f_hi) -> np.ndarray:
+        """Sky cells and portals (:mod:`texvis_bake.prepare.portals`): no transfer from cells to
+        receivers that see the sky only through portals (the portals bring that light in).
+        Returns (L,) bool: links from cells to clusters holding such patches and patches that
+        see the sky directly, to be opened whatever their bound, so that the first are culled
+        instead of sharing the cluster's light (and the final gather's rays at every texel
+        below it)."""
+        mixed = np.zeros(len(r), dtype=bool)
         ps = self.rays.portals
         cell = portal_blocked(self.dirl, e) if ps is not None else None
         if cell is None or not cell.any():
-            return
+            return mixed
         idx = np.nonzero(cell)[0]
-        inside = idx[ps.interior_nodes(self.h, r[idx])[0]]
-        f[inside] = 0.0
-        f_dev[inside] = 0.0
-        f_hi[inside] = 0.0
+        inside, both = ps.interior_nodes(self.h, r[idx])
+        f[idx[inside]] = 0.0
+        f_dev[idx[inside]] = 0.0
+        f_hi[idx[inside]] = 0.0
+        mixed[idx] = both & (self.h.nodes.kind[r[idx]] == CLUSTER)
+        return mixed
 
     def _portal_directions(self, r, e, f, f_dev, f_hi) -> np.ndarray | None:
         """Links from a sky portal carry its weight of the direction between their ends
@@ -448,20 +455,6 @@ class Refiner:
         # step of the sky (the horizon) is opened even when its visibility is only sampled.
         f_hi[rows] = f_hi[rows] * (2.0 * w_hi - w_lo)
         return tint
-
-    def _sky_cells_mixed(self, r, e) -> np.ndarray:
-        """(L,) bool: links from sky cells to clusters holding both patches that see the sky only
-        through portals and patches that see it directly: opened whatever their bound, so that
-        the first are culled instead of sharing the cluster's light (and the final gather's rays
-        at every texel below it)."""
-        ps = self.rays.portals
-        cell = portal_blocked(self.dirl, e) if ps is not None else None
-        out = np.zeros(len(r), dtype=bool)
-        if cell is None or not cell.any():
-            return out
-        idx = np.nonzero(cell & (self.h.nodes.kind[r] == CLUSTER))[0]
-        out[idx] = ps.interior_nodes(self.h, r[idx])[1]
-        return out
 
     def _sampled(self, r, e, n_rays):
         """Sampled visibility of pairs: (V, state, emitter sample weights, unknown). Rays that

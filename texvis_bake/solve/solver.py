@@ -31,6 +31,7 @@ from .refine import Links, Refiner, Thresholds
 from .convolution.decide import ConvParams, CutoutBlockers, Decider
 from .convolution.textures import ConvTextures
 from .solution import Solution
+from .krylov import gmres_cycle
 from .transport import (NOISY_RAYS, build_transport, merge_transports, rays_for_noise, rays_per_leaf, split_for_indirect,
                         sum_bounces)
 
@@ -280,29 +281,8 @@ def _iterate(state: _State, links: Links, dirl: Directional, tol_abs: float, max
         # Enough reduction of the (weighted) residual to bring the largest leaf change below
         # the tolerance, if it shrinks in proportion; checked by the true sweep at the restart.
         goal = 0.5 * tol_abs / change
-        basis = [(r / beta).astype(np.float32)]
-        hess = np.zeros((m + 1, m))
-        k_done = 0
-        y = np.zeros(0)
-        for j in range(m):
-            u = apply(basis[j].astype(np.float64) / w) * w
-            for i in range(j + 1):
-                hess[i, j] = float(np.vdot(basis[i], u))
-                u -= hess[i, j] * basis[i]
-            hess[j + 1, j] = float(np.linalg.norm(u))
-            k_done = j + 1
-            e1 = np.zeros(k_done + 1)
-            e1[0] = beta
-            y, *_ = np.linalg.lstsq(hess[:k_done + 1, :k_done], e1, rcond=None)
-            resid = float(np.linalg.norm(e1 - hess[:k_done + 1, :k_done] @ y))
-            if hess[j + 1, j] <= 1e-14 * beta or resid <= goal * beta:
-                break
-            basis.append((u / hess[j + 1, j]).astype(np.float32))
-        step = np.zeros_like(x)
-        for yi, bi in zip(y, basis[:k_done]):
-            step += yi * bi
+        step, _ = gmres_cycle(lambda v: apply(v / w) * w, r, beta, m, goal, np.float32)
         x = x + step / w
-        del basis
     return sweeps, change
 
 

@@ -31,6 +31,7 @@ from numba import njit, prange
 from ..limits import Budget
 from ..prepare.hierarchy import ELEMENT
 from ..prepare.raytrace import hemisphere_rays
+from .krylov import gmres_cycle
 from .solution import locate_one
 
 # Rays are cast and located in chunks of about this many (origins, directions and hits: ~80 B each).
@@ -415,13 +416,6 @@ def sum_bounces(tr: RayTransport, rho_leaf: np.ndarray, reflected_leaf: np.ndarr
         # max_bounces plain bounces: the residual is the next bounce, which we have not made.
         return IndirectResult(total, applications, resid, time.perf_counter() - t0, converged=False,
                               trapped=decay >= TRAPPED_DECAY, decay=decay)
-    if decay >= TRAPPED_DECAY:
-        while applications < max_bounces:
-            current = bounce(current)
-            total += current
-            report(float(np.abs(current).max()))
-        return IndirectResult(total, applications, float(np.abs(current).max()), time.perf_counter() - t0,
-                              converged=False, trapped=True, decay=decay)
     # GMRES on (I - A) x = b from the partial sum x: its residual b - (I - A) x is the next bounce.
     w = np.sqrt(np.maximum(area, 1e-12 * max(float(area.mean()), 1e-300)))[:, None]
     x = total
@@ -449,32 +443,14 @@ def sum_bounces(tr: RayTransport, rho_leaf: np.ndarray, reflected_leaf: np.ndarr
         # Reduction of the weighted residual that would bring the largest change within the
         # tolerance if it shrank in proportion; the true residual is measured at each restart.
         goal = 0.5 * tol_abs / resid
-        basis = [r / beta]
-        hess = np.zeros((m + 1, m))
-        y = np.zeros(0)
-        k_done = 0
-        for j in range(m):
-            v = basis[j] / w
-            u = (v - bounce(v)) * w                      # (I - A) v, weighted
-            krylov += 1
-            for i in range(j + 1):
-                hess[i, j] = float(np.vdot(basis[i], u))
-                u -= hess[i, j] * basis[i]
-            hess[j + 1, j] = float(np.linalg.norm(u))
-            k_done = j + 1
-            e1 = np.zeros(k_done + 1)
-            e1[0] = beta
-            y, *_ = np.linalg.lstsq(hess[:k_done + 1, :k_done], e1, rcond=None)
-            est = float(np.linalg.norm(e1 - hess[:k_done + 1, :k_done] @ y))
-            if hess[j + 1, j] <= 1e-14 * beta or est <= goal * beta:
-                break
-            u /= hess[j + 1, j]
-            basis.append(u)
-        step = np.zeros(shape)
-        for yi, bi in zip(y, basis[:k_done]):
-            step += yi * bi
+
+        def weighted(v: np.ndarray) -> np.ndarray:          # (I - A) v in the weighted space
+            v = v / w
+            return (v - bounce(v)) * w
+
+        step, k = gmres_cycle(weighted, r, beta, m, goal)
+        krylov += k
         x = x + step / w
-        del basis
         # b - (I - A) x, with b = A r the first bounce: measured, one more application.
         r_true = b_first - x + bounce(x)
         # A cycle that does not halve the largest change is stalling on light that hardly
