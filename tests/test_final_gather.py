@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from texvis_bake.bake.final_gather import gather_correction, prepare_gather
+from texvis_bake.bake.final_gather import _pooled_visibility, gather_correction, prepare_gather
 from texvis_bake.config import SolverConfig
 from texvis_bake.prepare import prepare
 from texvis_bake.solve.formfactor import point_polygon
@@ -155,3 +155,100 @@ def test_gather_rays_budget_is_kept(rays):
     if rays > 8:
         assert 0 < fg.stats.points_fine < len(xs)
         assert fg.stats.rays < rays * len(xs)
+
+
+def _floor_under_a_pierced_roof(hole_half: float, half_angle_deg: float):
+    """A 3.2 m square floor under a black, two-sided 2 m roof 1 m up with a square hole in
+    its middle, lit straight down by a distant light of the given half angle."""
+    from texvis_bake.scene import SceneBuilder
+
+    b = SceneBuilder("<pierced roof>")
+    white = b.material("white", (0.5,) * 3)
+    black = b.material("black", (0.0,) * 3)
+    quad = np.array([[0, 1, 2], [0, 2, 3]])
+
+    def rect(x0, x1, z0, z1, y):
+        return np.array([(x0, y, z0), (x0, y, z1), (x1, y, z1), (x1, y, z0)], dtype=float)
+
+    b.add_mesh("floor", rect(-1.6, 1.6, -1.6, 1.6, 0.0), quad, white)
+    h = hole_half
+    for i, (x0, x1, z0, z1) in enumerate([(-1, 1, -1, -h), (-1, 1, h, 1), (-1, -h, -h, h), (h, 1, -h, h)]):
+        b.add_mesh(f"roof{i}", rect(x0, x1, z0, z1, 1.0), quad, black, double_sided=True)
+    b.add_directional("sky", (0.0, -1.0, 0.0), (100.0, 100.0, 100.0), math.radians(half_angle_deg))
+    return b.build()
+
+
+def _floor_bary(scene, p: np.ndarray):
+    """Triangle ids and barycentrics of points (k,3) on the floor (object 0)."""
+    floor = np.nonzero(scene.tri_object == 0)[0]
+    tri = np.full(len(p), -1, dtype=np.int64)
+    bary = np.zeros((len(p), 3))
+    for t in floor:
+        a, b_, c = scene.triangle_vertices()[t]
+        m = np.stack([b_ - a, c - a], axis=1)[[0, 2]]
+        uv = np.linalg.solve(m, (p - a)[:, [0, 2]].T).T
+        w = np.stack([1 - uv.sum(1), uv[:, 0], uv[:, 1]], axis=1)
+        inside = (w >= -1e-9).all(axis=1) & (tri < 0)
+        tri[inside], bary[inside] = t, w[inside]
+    assert (tri >= 0).all()
+    return tri, bary
+
+
+@pytest.mark.parametrize("quality", ["draft", "medium"])
+def test_light_through_a_small_hole_from_a_wide_distant_light_is_all_gathered(quality):
+    """A 10 cm hole under a 30 degree wide distant light spreads its light over a 0.6 m spot in
+    which no floor point sees more than 4 % of the light's cone, so the refiner's and the
+    texels' first rays are often all blocked. The flux on the floor under the hole is the
+    unoccluded irradiance times the hole's area (conserved whatever the spread): within 6 %.
+    Dropping the links whose rays all missed and stopping the texels whose own first rays all
+    missed kept 0.65 of it at draft, 0.57 at medium (plain links: a convolution link takes this
+    pair whole)."""
+    scene = _floor_under_a_pierced_roof(0.05, 15.0)
+    prepared = prepare(scene)
+    try:
+        sol = solve(prepared, SolverConfig(quality=quality, no_convolution=True))
+        fg = prepare_gather(sol, 64)
+        g = (np.arange(60) + 0.5) / 60 - 0.5                       # the 1 m square under the hole
+        x, z = np.meshgrid(g, g)
+        under = np.stack([x.ravel(), np.zeros(x.size), z.ravel()], axis=1)
+        open_floor = np.array([[1.5, 0.0, 0.0], [-1.5, 0.0, 0.3], [0.2, 0.0, 1.5]])
+        pts = np.concatenate([under, open_floor])
+        tri, bary = _floor_bary(scene, pts)
+        back = np.zeros(len(tri), dtype=bool)
+        e = sol.evaluate(tri, bary, back=back)[:, 0] / 0.5 + gather_correction(fg, tri, bary, back,
+                                                                               prepared.rays)[:, 0]
+    finally:
+        prepared.close()
+    e_open = float(e[-3:].mean())
+    flux = float(e[:-3].mean()) * 1.0
+    assert flux == pytest.approx(e_open * 0.1 * 0.1, rel=0.06)
+
+
+def _pool(hits, rays, region=None, fallback=0.5):
+    """_pooled_visibility for one emitter seen by len(hits) points, one group each, every ray
+    carrying weight 1."""
+    hits = np.asarray(hits, float)
+    rays = np.asarray(rays, np.int64)
+    n = len(hits)
+    region = np.zeros(n, np.int64) if region is None else np.asarray(region, np.int64)
+    sums = np.stack([hits, rays.astype(float), hits], axis=1)
+    return _pooled_visibility(region, np.arange(n + 1), np.full(n, 7, np.int64), sums, rays, np.ones(n),
+                              np.full(n, fallback))
+
+
+def test_pooled_visibility_keeps_a_sharp_shadow_edge_and_removes_speckles():
+    # Half the points lit by all 8 rays, half blocked: shares of 0 and 1 are no noise.
+    edge = _pool([8] * 16 + [0] * 16, [8] * 32)
+    assert np.all(edge[:16] > 0.99) and np.all(edge[16:] < 0.01)
+    # A sliver every point sees (V = 1/256): one point's ray in 8 got through. It reads the
+    # neighbourhood's share, not 1/8, and the neighbourhood keeps the light it saw.
+    sliver = _pool([1] + [0] * 31, [8] * 32)
+    assert sliver.max() < 0.01
+    assert np.isclose(sliver.sum(), 1 / 8)
+    # A smooth gradient well resolved by 32 rays per point is kept.
+    v = np.linspace(0.1, 0.9, 32)
+    ramp = _pool(np.round(v * 32), [32] * 32)
+    assert np.abs(ramp - np.round(v * 32) / 32).max() < 0.05
+    # Neighbourhoods do not mix; a group no ray of its neighbourhood reached keeps the fallback.
+    two = _pool([8] * 4 + [0] * 4, [8] * 4 + [0] * 4, region=[0] * 4 + [1] * 4, fallback=0.25)
+    assert np.allclose(two, [1, 1, 1, 1, 0.25, 0.25, 0.25, 0.25])

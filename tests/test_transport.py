@@ -261,3 +261,78 @@ def test_slowly_decaying_light_is_summed_to_the_tolerance():
         assert not plain.converged and np.abs(plain.b_leaf - exact).max() > 5.0
     finally:
         prepared.close()
+
+
+LEDGE_Y = 1.45
+
+
+def _wall_under_a_lit_ledge():
+    """A 2 x 2 m wall (z = 0, facing +z) that a ledge (a two-sided 2 x 1 m plate at y = 1.45)
+    meets below the wall's top; a sun straight down lights the ledge's top and nothing else (the
+    wall is parallel to it). The wall above the ledge sees the lit top; below it sees only
+    the ledge's unlit underside: its exact light is zero."""
+    from texvis_bake.scene import SceneBuilder
+
+    b = SceneBuilder("<ledge>")
+    grey = b.material("grey", (0.5, 0.5, 0.5))
+    wall = np.array([[-1.0, 0.0, 0.0], [1.0, 0.0, 0.0], [1.0, 2.0, 0.0], [-1.0, 2.0, 0.0]])
+    ledge = np.array([[-1.0, LEDGE_Y, 0.0], [-1.0, LEDGE_Y, 1.0], [1.0, LEDGE_Y, 1.0], [1.0, LEDGE_Y, 0.0]])
+    quad = np.array([[0, 1, 2], [0, 2, 3]])
+    b.add_mesh("wall", wall, quad, grey)
+    b.add_mesh("ledge", ledge, quad, grey, double_sided=True)
+    b.add_directional("sun", (0.0, -1.0, 0.0), (100.0, 100.0, 100.0), np.radians(0.5))
+    return b.build()
+
+
+def test_a_contact_cutting_a_leaf_is_found():
+    """cut_by_contact: the wall's leaves that the ledge crosses, and only those."""
+    from texvis_bake.solve.transport import cut_by_contact
+
+    prepared = prepare(_wall_under_a_lit_ledge())
+    try:
+        h = prepared.hierarchy
+        for _ in range(3):
+            h.subdivide(_leaf_rows(prepared))
+        nd = h.nodes
+        leaf = _leaf_rows(prepared)
+        wall = leaf[np.abs(nd.normal[leaf, 2] - 1.0) < 1e-9]
+        cut = cut_by_contact(prepared, wall)
+        lo, hi = nd.lo[wall, 1], nd.hi[wall, 1]
+        crossed = (lo < LEDGE_Y - 1e-6) & (hi > LEDGE_Y + 1e-6)
+        assert crossed.any() and (~crossed).any()
+        np.testing.assert_array_equal(cut, crossed)     # a leaf whose edge is on the ledge: not cut
+    finally:
+        prepared.close()
+
+
+def test_light_over_a_ledge_stays_over_it():
+    """The wall's leaves that the ledge cuts are split finer than area_min and kept out of their
+    neighbours' smooth shading, so the light of the lit side reaches only such a leaf into the
+    dark one: 5 cm under the ledge the wall gets under 2 % of what it gets 5 cm over it (0.8 %;
+    with leaves of area_min, 12.5 cm across, one straddling the ledge, it read 46 %)."""
+    scene = _wall_under_a_lit_ledge()
+    prepared = prepare(scene)
+    try:
+        sol = solve(prepared, SolverConfig(indirect="rays", area_min=0.01, indirect_rays=256))
+        x = np.linspace(-0.8, 0.8, 41)
+        wall = np.nonzero(scene.tri_object == 0)[0]
+
+        def mean_at(y):
+            p = np.stack([x, np.full_like(x, y), np.zeros_like(x)], axis=1)
+            v = scene.triangle_vertices()[wall]
+            # Barycentrics in each of the wall's two triangles; keep the one containing p.
+            tri = np.zeros(len(p), dtype=np.int64)
+            bary = np.zeros((len(p), 3))
+            for t, (a, bb, c) in enumerate(v):
+                m = np.stack([bb - a, c - a], axis=1)[:2]
+                uv = np.linalg.solve(m, (p - a)[:, :2].T).T
+                w = np.stack([1 - uv.sum(1), uv[:, 0], uv[:, 1]], axis=1)
+                inside = (w >= -1e-9).all(axis=1)
+                tri[inside], bary[inside] = wall[t], w[inside]
+            return float(sol.evaluate(tri, bary)[:, 1].mean())
+
+        over, under = mean_at(LEDGE_Y + 0.05), mean_at(LEDGE_Y - 0.05)
+        assert over > 0.5
+        assert under < 0.02 * over
+    finally:
+        prepared.close()

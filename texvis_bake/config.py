@@ -201,8 +201,10 @@ class LightmapOptions:
         "and lamps near walls at texel resolution. With indirect = 'rays' only.")
     gather_rays: int | None = param(
         None, "", "Final gather: shadow rays per texel, shared by its partly visible emitters in "
-        "proportion to their light: a quarter first (at least 8), the rest only for texels of leaves where "
-        "some texel's first rays disagreed (a penumbra). Default: 32 x f (quality knob), 8..1024.",
+        "proportion to their light times the refiner's visibility: a quarter first (at least 8), the rest "
+        "for texels where another texel of their neighbourhood saw a penumbra; each emitter's visibility "
+        "is pooled with the neighbourhood's as far as its texels look alike. Default: 32 x f (quality "
+        "knob), 8..1024.",
         minimum=1, maximum=1024)
     reuse_uv: bool = param(
         False, "", "Use the input's second UV set (USD primvars:st1, glTF TEXCOORD_1) as the lightmap "

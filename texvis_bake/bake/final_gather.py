@@ -226,7 +226,7 @@ def _portal_weight(wt, ptab, dx, dy, dz, out):
 
 
 @njit(cache=True)
-def _polygon(r, full, i, y, n, buf, pverts, pnv, pnormal, pcentre, pexit, pwt, ptab, h_out, g, g_w, g_ref):
+def _polygon(r, full, v, i, y, n, buf, pverts, pnv, pnormal, pcentre, pexit, pwt, ptab, h_out, g, g_w, g_ref, g_v):
     """Polygon row ``r`` seen from point ``i``: proven visible, its light is added to
     ``h_out[i]``; else it is a group, written at row ``g``. Returns 1 for a group, else 0.
     A row of a sky portal's source (``pwt[r, 0] > 0``) carries its weight of the direction from
@@ -251,19 +251,21 @@ def _polygon(r, full, i, y, n, buf, pverts, pnv, pnormal, pcentre, pexit, pwt, p
     for ch in range(3):
         g_w[g, ch] = f * pexit[r, ch] * w[ch]
     g_ref[g] = r
+    g_v[g] = v
     return 1
 
 
 @njit(cache=True)
 def _walk(i, x, nrm, leaf, parent, loff, lemit, lvis, elem_row, patch_row, whole, slot, poff, plist,
-          conv, pverts, pnv, pnormal, pcentre, pexit, ddir, dirr, dhalf, pwt, ptab, h_out, g0, g_w, g_ref):
+          conv, pverts, pnv, pnormal, pcentre, pexit, ddir, dirr, dhalf, pwt, ptab, lv, h_out, g0, g_w, g_ref, g_v):
     """The links of point ``i``'s leaf and its ancestors. The links to parts of one emitting
     patch partition it (one link covers each pair of points), so their exact form factors sum to
     the patch's: such parts are merged into one polygon per patch (visible for certain only when
     every part was). Proven-visible light is added to ``h_out[i]``; each partly visible polygon
     or directional light is written as a group from row ``g0`` (at most :func:`_bound` rows): its
-    unoccluded irradiance ``g_w`` and ``g_ref`` (polygon row, or -1-d for directional light d).
-    Returns the number of groups."""
+    unoccluded irradiance ``g_w``, ``g_ref`` (polygon row, or -1-d for directional light d) and
+    ``g_v`` the visibility the refiner sampled for its link ``lv`` (the most of a merged
+    polygon's parts). Returns the number of groups."""
     ng = 0
     y = x[i]
     n = nrm[i]
@@ -271,6 +273,7 @@ def _walk(i, x, nrm, leaf, parent, loff, lemit, lvis, elem_row, patch_row, whole
     buf = np.empty((8, 3))
     merged = np.empty(MERGED_PATCHES, np.int64)
     merged_full = np.empty(MERGED_PATCHES, np.bool_)
+    merged_v = np.empty(MERGED_PATCHES)
     n_merged = 0
     while node >= 0:
         for li in range(loff[node], loff[node + 1]):
@@ -288,6 +291,7 @@ def _walk(i, x, nrm, leaf, parent, loff, lemit, lvis, elem_row, patch_row, whole
                 for ch in range(3):
                     g_w[g0 + ng, ch] = c * dirr[d, ch]
                 g_ref[g0 + ng] = -1 - d
+                g_v[g0 + ng] = lv[li]
                 ng += 1
                 continue
             r = elem_row[e]
@@ -295,8 +299,8 @@ def _walk(i, x, nrm, leaf, parent, loff, lemit, lvis, elem_row, patch_row, whole
                 sl = slot[e]
                 if sl >= 0:          # a cluster covers its patches whole
                     for k in range(poff[sl], poff[sl + 1]):
-                        ng += _polygon(plist[k], full, i, y, n, buf, pverts, pnv, pnormal, pcentre, pexit,
-                                       pwt, ptab, h_out, g0 + ng, g_w, g_ref)
+                        ng += _polygon(plist[k], full, lv[li], i, y, n, buf, pverts, pnv, pnormal, pcentre,
+                                       pexit, pwt, ptab, h_out, g0 + ng, g_w, g_ref, g_v)
                 continue
             pr = patch_row[e]
             if whole[e] == 0 and conv[pr] == 0:
@@ -305,18 +309,20 @@ def _walk(i, x, nrm, leaf, parent, loff, lemit, lvis, elem_row, patch_row, whole
                     j += 1
                 if j < n_merged:
                     merged_full[j] = merged_full[j] and full
+                    merged_v[j] = max(merged_v[j], lv[li])
                     continue
                 if n_merged < MERGED_PATCHES:
                     merged[n_merged] = pr
                     merged_full[n_merged] = full
+                    merged_v[n_merged] = lv[li]
                     n_merged += 1
                     continue
-            ng += _polygon(r, full, i, y, n, buf, pverts, pnv, pnormal, pcentre, pexit, pwt, ptab, h_out, g0 + ng,
-                           g_w, g_ref)
+            ng += _polygon(r, full, lv[li], i, y, n, buf, pverts, pnv, pnormal, pcentre, pexit, pwt, ptab, h_out,
+                           g0 + ng, g_w, g_ref, g_v)
         node = parent[node]
     for j in range(n_merged):
-        ng += _polygon(merged[j], merged_full[j], i, y, n, buf, pverts, pnv, pnormal, pcentre, pexit, pwt, ptab, h_out,
-                       g0 + ng, g_w, g_ref)
+        ng += _polygon(merged[j], merged_full[j], merged_v[j], i, y, n, buf, pverts, pnv, pnormal, pcentre, pexit,
+                       pwt, ptab, h_out, g0 + ng, g_w, g_ref, g_v)
     return ng
 
 
@@ -344,28 +350,54 @@ def _bound(leaf, parent, loff, lemit, elem_row, slot, poff):
 
 @njit(cache=True, parallel=True)
 def _walk_points(x, nrm, leaf, parent, loff, lemit, lvis, elem_row, patch_row, whole, slot, poff, plist,
-                 conv, pverts, pnv, pnormal, pcentre, pexit, ddir, dirr, dhalf, pwt, ptab, gstart, h_out, groups, g_w, g_ref):
+                 conv, pverts, pnv, pnormal, pcentre, pexit, ddir, dirr, dhalf, pwt, ptab, lv, gstart, h_out, groups, g_w,
+                 g_ref, g_v):
     """_walk for every point: its groups from row ``gstart[i]`` (room for :func:`_bound` of
     them), their number into ``groups``, the proven-visible light added to ``h_out``."""
     for i in prange(x.shape[0]):
         groups[i] = _walk(i, x, nrm, leaf, parent, loff, lemit, lvis, elem_row, patch_row, whole, slot, poff,
-                          plist, conv, pverts, pnv, pnormal, pcentre, pexit, ddir, dirr, dhalf, pwt, ptab, h_out, gstart[i],
-                          g_w, g_ref)
+                          plist, conv, pverts, pnv, pnormal, pcentre, pexit, ddir, dirr, dhalf, pwt, ptab, lv, h_out,
+                          gstart[i], g_w, g_ref, g_v)
+
+
+@njit(cache=True, parallel=True)
+def _compact(start, groups, out_start, g_w, g_ref, g_v, w_out, ref_out, v_out):
+    """Copy each point's ``groups[i]`` rows from ``start[i]`` to ``out_start[i]``."""
+    for i in prange(groups.shape[0]):
+        for j in range(groups[i]):
+            a, b = start[i] + j, out_start[i] + j
+            w_out[b, 0], w_out[b, 1], w_out[b, 2] = g_w[a, 0], g_w[a, 1], g_w[a, 2]
+            ref_out[b] = g_ref[a]
+            v_out[b] = g_v[a]
+
+
+@njit(cache=True, parallel=True)
+def _add_groups(gstart, factor, g_w, h_out):
+    """h_out[i] += sum over point i's groups of factor x g_w."""
+    for i in prange(gstart.shape[0] - 1):
+        for g in range(gstart[i], gstart[i + 1]):
+            for ch in range(3):
+                h_out[i, ch] += factor[g] * g_w[g, ch]
 
 
 def _point_groups(x, nrm, leaf, tables, h_out):
     """Every point's partly visible groups in one walk over its links (room reserved by their
     bound, then compacted): (groups per point (k,), unoccluded irradiance (G,3), polygon row or
-    -1-d (G,)); the proven-visible light is added to ``h_out``."""
+    -1-d (G,), the refiner's visibility of the link (G,)); the proven-visible light is added to
+    ``h_out``."""
     t = tables
     bound = _bound(leaf, t[0], t[1], t[2], t[4], t[7], t[8])
     start = np.concatenate([[0], np.cumsum(bound)])
     g_w = np.zeros((int(start[-1]), 3))
     g_ref = np.zeros(int(start[-1]), np.int64)
+    g_v = np.zeros(int(start[-1]))
     groups = np.zeros(len(leaf), np.int64)
-    _walk_points(x, nrm, leaf, *tables, np.ascontiguousarray(start[:-1]), h_out, groups, g_w, g_ref)
-    rows = np.repeat(start[:-1], groups) + (np.arange(int(groups.sum())) - np.repeat(np.cumsum(groups) - groups, groups))
-    return groups, g_w[rows], g_ref[rows]
+    _walk_points(x, nrm, leaf, *tables, np.ascontiguousarray(start[:-1]), h_out, groups, g_w, g_ref, g_v)
+    out_start = np.concatenate([[0], np.cumsum(groups)])
+    ng = int(out_start[-1])
+    w_out, ref_out, v_out = np.zeros((ng, 3)), np.zeros(ng, np.int64), np.zeros(ng)
+    _compact(np.ascontiguousarray(start[:-1]), groups, out_start, g_w, g_ref, g_v, w_out, ref_out, v_out)
+    return groups, w_out, ref_out, v_out
 
 
 @njit(cache=True, parallel=True)
@@ -434,21 +466,21 @@ def _rays(x, nrm, g_point, g_local, g_ref, g_m, r0, pverts, pnv, pnormal, ddir, 
 
 @njit(cache=True, parallel=True)
 def _allocate(gstart, wl, k, seed, pid):
-    """Rays per group: each point's ``k`` rays placed systematically along the cumulative
-    unoccluded light of its groups (one seeded offset per point), so a group gets about
-    ``k`` times its share and the point exactly ``k``."""
+    """Rays per group: each point's ``k[i]`` rays placed systematically along the cumulative
+    weight ``wl`` of its groups (one seeded offset per point), so a group gets about ``k[i]``
+    times its share and the point exactly ``k[i]``."""
     n = gstart.shape[0] - 1
     m = np.zeros(wl.shape[0], np.int64)
     for i in prange(n):
         a, b = gstart[i], gstart[i + 1]
-        if b <= a:
+        if b <= a or k[i] <= 0:
             continue
         total = 0.0
         for g in range(a, b):
             total += wl[g]
         if total <= 0.0:
             continue
-        step = total / k
+        step = total / k[i]
         pos = _hash01(seed, pid[i], 7919) * step
         cum = 0.0
         for g in range(a, b):
@@ -474,20 +506,6 @@ def _visible_sums(g_m, r0, blocked, kern):
     return out
 
 
-def _visible_share(sums: np.ndarray, g_m: np.ndarray, fallback: np.ndarray) -> np.ndarray:
-    """(G,) the kernel-weighted share of a group's rays that reach the emitter; ``fallback`` (G,)
-    where none of its rays carried light (all fell under the receiver's horizon: they say
-    nothing about its occluders) or it has none."""
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(sums[:, 1] > 0, sums[:, 0] / np.where(sums[:, 1] > 0, sums[:, 1], 1.0), fallback)
-
-
-def _point_share(n_blocked: np.ndarray, n_cast: np.ndarray) -> np.ndarray:
-    """(k,) the share of each point's light-carrying rays that reach their emitters (1 without
-    any): what a group of the point whose own rays carried nothing is taken to see."""
-    return np.where(n_cast > 0, 1.0 - n_blocked / np.maximum(n_cast, 1), 1.0)
-
-
 # ---------------------------------------------------------------------------- driver
 @dataclass
 class FinalGather:
@@ -503,6 +521,9 @@ class FinalGather:
     # (len(textures),) bool: the convolution links gathered (their texture light is replaced);
     # None: the solution has none.
     conv_gathered: np.ndarray | None = None
+    # (n,) each node's parent within its patch (-1 at a patch or cluster): neighbourhoods of
+    # points stay on one surface.
+    within_patch: np.ndarray | None = None
 
     @property
     def conv_textures(self):
@@ -548,6 +569,7 @@ def prepare_gather(sol, rays_per_point: int, seed: int = 1) -> FinalGather | Non
     loff = np.cumsum(loff)
     lemit = np.ascontiguousarray(emit[order], dtype=np.int64)
     lvis = np.ascontiguousarray(np.where(vis[order] == VIS_FULL, 2, 1), dtype=np.int64)
+    lv = np.ascontiguousarray(np.concatenate([g.v, np.ones(int(conv_ok.sum()))])[order], dtype=np.float64)
     dl = sol.prepared.directional
     nd_dir = len(dl)
     ddir = np.ascontiguousarray(np.asarray(dl.direction, dtype=np.float64).reshape(-1, 3)) if nd_dir else np.zeros((1, 3))
@@ -555,28 +577,41 @@ def prepare_gather(sol, rays_per_point: int, seed: int = 1) -> FinalGather | Non
     dhalf = np.ascontiguousarray(np.asarray(dl.half_angle, dtype=np.float64).reshape(-1)) if nd_dir else np.zeros(1)
     tables = (np.ascontiguousarray(nd.parent[:n], dtype=np.int64), loff, lemit, lvis, et.elem_row, et.patch_row,
               et.whole, et.slot, et.poff, et.plist, et.conv_source, et.verts, et.nverts, et.normal, et.centre,
-              et.exitance, ddir, dirr, dhalf, et.portal_weight, et.portal_tables)
+              et.exitance, ddir, dirr, dhalf, et.portal_weight, et.portal_tables, lv)
     # The gathered links' smooth field, shaded with the solution's own corner sharing (so that
     # subtracting it removes exactly their share of the solution's field).
     sol.corner_index()
     smooth = direct_light(replace(sol, links=g, textures=None))
     stats.rays_per_point = int(rays_per_point)
+    parent = tables[0]
+    within_patch = np.where((parent >= 0) & (nd.kind[np.maximum(parent, 0)] != CLUSTER), parent, -1)
     return FinalGather(sol, smooth, tables, dhalf, int(rays_per_point), seed, stats,
-                       conv_ok if tex is not None else None)
+                       conv_ok if tex is not None else None, within_patch)
 
 
 # Shadow rays per point of the first, coarse pass (a quarter of the budget, at least this many):
-# a point whose coarse rays all agree keeps their answer.
+# a point whose neighbours' coarse rays all agree keeps its coarse answer.
 COARSE_RAYS_MIN = 8
+# A point's neighbours: the other points under the lowest ancestor of its leaf (at most
+# DECIDE_LEVELS up, within its patch) that holds at least DECIDE_POINTS points of the chunk;
+# their rays to each emitter are pooled, and where even that node holds fewer than FEW_POINTS
+# the point casts all its rays.
+DECIDE_POINTS = 16
+DECIDE_LEVELS = 4
+FEW_POINTS = 4
+# Rays are shared in proportion to a group's unoccluded light times its link's sampled
+# visibility plus this much (a link whose sampled rays were all blocked still gets some).
+VIS_FLOOR = 0.1
 
 
-def _cast(fg: FinalGather, rays, x, nn, g_point, g_ref, gstart, wl, k, pid, far, eps, stage):
-    """``k`` shadow rays per point over its groups: (visible sums per group (G,3) as
+def _cast(fg: FinalGather, rays, x, nn, g_point, g_ref, gstart, share, k, pid, far, eps, stage):
+    """``k[i]`` shadow rays for point i shared by its groups in proportion to ``share``
+    (:func:`_allocate`): (visible sums per group (G,3) as
     _visible_sums gives them, rays per group (G,), rays blocked per point, rays cast per
     point); the per-point counts are of the rays that carry light (kernel > 0: a ray under the
     receiver's horizon meets the receiver itself and tells nothing)."""
     seed = fg.seed + 0x9E37 * stage
-    g_m = _allocate(gstart, wl, k, seed, pid)
+    g_m = _allocate(gstart, share, k, seed, pid)
     r0 = np.concatenate([[0], np.cumsum(g_m)])
     nr = int(r0[-1])
     origins = np.zeros((nr, 3))
@@ -598,54 +633,164 @@ def _cast(fg: FinalGather, rays, x, nn, g_point, g_ref, gstart, wl, k, pid, far,
     return sums, g_m, n_blocked, n_cast, nr
 
 
-def _factor(total_g: np.ndarray, m: np.ndarray, vis: np.ndarray, wl: np.ndarray, k: int) -> np.ndarray:
-    """(W / k) m_g V_g / w_g per group (0 where the group carries no light)."""
-    return np.where(wl > 0, total_g / k * m * vis / np.maximum(wl, 1e-300), 0.0)
+def _neighbourhoods(leaf: np.ndarray, parent: np.ndarray) -> np.ndarray:
+    """(k,) node per point: the lowest ancestor of its leaf ``leaf`` (k,) - the leaf itself, or
+    up to DECIDE_LEVELS levels up ``parent`` (n,; -1 above a patch, so that a neighbourhood
+    stays on one surface) - under which at least DECIDE_POINTS of these points lie (the highest
+    tried where none does). The nodes may nest (a point of a well-filled leaf is in it, its
+    sparse sibling's points in their parent, which holds it)."""
+    chosen = leaf.copy()
+    settled = np.zeros(len(leaf), dtype=bool)
+    node = leaf.copy()
+    for level in range(DECIDE_LEVELS + 1):
+        uniq, inv, count = np.unique(node, return_inverse=True, return_counts=True)
+        take = ~settled & ((count[inv] >= DECIDE_POINTS) | (level == DECIDE_LEVELS))
+        chosen[take] = node[take]
+        settled |= take
+        up = parent[node]
+        node = np.where(up >= 0, up, node)
+    return chosen
 
 
-def _shadow_rays(fg: FinalGather, rays, x, nn, leaf, g_point, g_ref, gstart, wl, k, pid, far, eps):
-    """Per group the factor on its unoccluded light, (W / k) m_g V_g / w_g (W the point's
-    unoccluded light of these groups, m_g the group's rays, V_g the share of them that reach
-    it), the rays cast and how many points took all ``k``.
+def _pooled_visibility(region: np.ndarray, gstart: np.ndarray, g_ref: np.ndarray, sums: np.ndarray,
+                       m: np.ndarray, light: np.ndarray, fallback: np.ndarray) -> np.ndarray:
+    """(G,) each group's visibility: its own rays' share ``sums`` (G,3 as _visible_sums) drawn
+    toward the mean share of the groups of its point's neighbourhood ``region`` (k,) to the same
+    emitter ``g_ref`` (weighted by their unoccluded light ``light`` (G,)), as far as the
+    neighbourhood's points look alike (a beta-binomial posterior mean). The spread of their
+    shares, less what ``m`` (G,) rays per group explain as noise, is the spread t^2 of their
+    true visibility; with p = V(1 - V) of the mean share V a group's own share gets the weight
+    m t^2 / (m t^2 + p - t^2): 1 across a sharp shadow edge (shares of 0 and 1 are no noise),
+    0 where all points see one sliver of a light through the same gap (one ray in a hundred
+    gets through: every point reads the mean, no speckles). The mean weighs points by light,
+    not rays: which points cast more rays depends on what their neighbours' rays met, so a mean
+    over rays would lean toward the points that took more. ``fallback`` (G,) where no group of
+    the neighbourhood to that emitter has a ray that carried light."""
+    out = np.empty(len(g_ref))
+    if len(g_ref) == 0:
+        return out
+    order = np.argsort(region, kind="stable")
+    cut = np.concatenate([[0], np.nonzero(np.diff(region[order]))[0] + 1, [len(region)]])
+    _pool_regions(order, cut, gstart, g_ref, np.ascontiguousarray(sums[:, 0]), np.ascontiguousarray(sums[:, 1]),
+                  m, light, fallback, out)
+    return out
 
-    Adaptive: every point first casts k/4 rays (at least COARSE_RAYS_MIN). Where they all reach
-    their emitters, or all are blocked, the point keeps that answer (W or 0, whatever the split
-    between its groups); a leaf where any point's rays disagree (a penumbra crosses it) has all
-    its points cast the other 3k/4, pooled with the first."""
+
+@njit(cache=True, parallel=True)
+def _pool_regions(order, cut, gstart, g_ref, s_vis, s_all, m, light, fallback, out):
+    """_pooled_visibility per neighbourhood: the points ``order[cut[r]:cut[r + 1]]``."""
+    for r in prange(cut.shape[0] - 1):
+        ng = 0
+        for j in range(cut[r], cut[r + 1]):
+            i = order[j]
+            ng += gstart[i + 1] - gstart[i]
+        idx = np.empty(ng, np.int64)
+        refs = np.empty(ng, np.int64)
+        c = 0
+        for j in range(cut[r], cut[r + 1]):
+            i = order[j]
+            for g in range(gstart[i], gstart[i + 1]):
+                idx[c] = g
+                refs[c] = g_ref[g]
+                c += 1
+        o = np.argsort(refs, kind="mergesort")
+        a = 0
+        while a < ng:
+            b = a
+            while b < ng and refs[o[b]] == refs[o[a]]:
+                b += 1
+            w_sum = 0.0
+            h_sum = 0.0
+            n_c = 0
+            for t in range(a, b):
+                g = idx[o[t]]
+                if s_all[g] > 0.0 and m[g] > 0:
+                    w = max(light[g], 1e-300)
+                    w_sum += w
+                    h_sum += w * s_vis[g] / s_all[g]
+                    n_c += 1
+            if w_sum <= 0.0:
+                for t in range(a, b):
+                    g = idx[o[t]]
+                    out[g] = fallback[g]
+                a = b
+                continue
+            pooled = h_sum / w_sum
+            spread = 0.0
+            q = 0.0
+            for t in range(a, b):
+                g = idx[o[t]]
+                if s_all[g] > 0.0 and m[g] > 0:
+                    w = max(light[g], 1e-300)
+                    d = s_vis[g] / s_all[g] - pooled
+                    spread += w * d * d
+                    q += w / m[g]
+            spread /= w_sum
+            q /= w_sum
+            p = pooled * (1.0 - pooled)
+            # Where every group had one ray (q = 1) the spread says nothing: pool.
+            tau2 = (spread - p * q) / (1.0 - q) if q < 1.0 else 0.0
+            tau2 = min(max(tau2, 0.0), p)
+            for t in range(a, b):
+                g = idx[o[t]]
+                if s_all[g] > 0.0 and m[g] > 0:
+                    weight = 1.0
+                    if n_c > 1:
+                        mt = m[g] * tau2
+                        den = mt + p - tau2
+                        if den > 0.0:
+                            weight = mt / den
+                    out[g] = pooled + weight * (s_vis[g] / s_all[g] - pooled)
+                else:
+                    out[g] = pooled
+            a = b
+
+
+def _shadow_rays(fg: FinalGather, rays, x, nn, leaf, g_point, g_ref, g_v, gstart, wl, k, pid, far, eps):
+    """Per group its visibility V_g, the factor on its unoccluded light; the rays cast and how
+    many points took all ``k``.
+
+    Each point's ``k`` rays are shared by its groups in proportion to w_g (g_v + VIS_FLOOR)
+    (w_g its unoccluded light ``wl``, g_v the visibility the refiner sampled for its link), so
+    that rays go where light gets through: on a floor far from a window the high sky is behind
+    the ceiling, and the low sky, dim on the floor, is what reaches it. V_g is the share of the
+    group's rays that reach the emitter, drawn toward its neighbours' share for the same emitter
+    (:func:`_pooled_visibility`; neighbours: the points of the lowest ancestor of its leaf that
+    holds DECIDE_POINTS, :func:`_neighbourhoods`); a group none of whose neighbourhood cast a ray
+    to that emitter keeps g_v. The light is then sum_g w_g V_g: the unoccluded light exact, only
+    the visibility estimated - where every point sees a sliver of a sky cell through one gap, a
+    point whose one ray got through reads its neighbourhood's share, not k times it (speckles).
+
+    Adaptive: every point first casts k/4 rays (at least COARSE_RAYS_MIN) and goes on to all
+    ``k`` where the first rays of *another* point of its neighbourhood disagreed (some blocked,
+    some not: a penumbra crosses it), or where the neighbourhood has fewer than FEW_POINTS
+    points. The decision never looks at the point's own rays: stopping a point because its own
+    first rays were all blocked would keep 0 for a point that sees a sliver of a light, and
+    finishing it because they disagreed would count them again - together 3/4 V (1 - V)^(k/4)
+    too dark where V is small (light through a small hole from a wide sky cell lost a third of
+    its flux) and as much too bright where V is near 1."""
     n_pts = len(gstart) - 1
-    total = np.bincount(g_point, weights=wl, minlength=n_pts)
+    alloc = wl * (np.clip(g_v, 0.0, 1.0) + VIS_FLOOR)
     k1 = min(k, max(COARSE_RAYS_MIN, k // 4))
-    sums, g_m, n_blocked, n_cast, rays_cast = _cast(fg, rays, x, nn, g_point, g_ref, gstart, wl, k1, pid, far,
-                                                    eps, 0)
-    if k1 >= k:
-        share = _visible_share(sums, g_m, _point_share(n_blocked, n_cast)[g_point])
-        return _factor(total[g_point], g_m, share, wl, k), rays_cast, n_pts
-    # All first rays reached their emitters: the point sees all of them (factor 1); all
-    # blocked: none (factor 0).
-    factor = np.where((n_blocked == 0)[g_point] & (wl > 0), 1.0, 0.0)
-    mixed = (n_blocked > 0) & (n_blocked < n_cast)
-    # A penumbra some texels of a leaf see may be missed by the first rays of the others (the
-    # rim of a shadow, where one ray in eight is blocked): every texel of that leaf goes on.
-    uniq, inv = np.unique(leaf, return_inverse=True)
-    leaf_mixed = np.zeros(len(uniq), dtype=bool)
-    leaf_mixed[inv[mixed]] = True
-    fine = leaf_mixed[inv] & (n_cast > 0)
-    if np.any(fine):
-        pts = np.nonzero(fine)[0]
-        gsel = fine[g_point]
-        renumber = np.full(n_pts, -1, dtype=np.int64)
-        renumber[pts] = np.arange(len(pts))
-        sub_start = np.concatenate([[0], np.cumsum(np.diff(gstart)[pts])])
-        sub_point = renumber[g_point[gsel]]
-        sub_wl = wl[gsel]
-        sums2, g_m2, n_blocked2, n_cast2, nr2 = _cast(
-            fg, rays, np.ascontiguousarray(x[pts]), np.ascontiguousarray(nn[pts]), sub_point,
-            np.ascontiguousarray(g_ref[gsel]), sub_start, sub_wl, k - k1, np.ascontiguousarray(pid[pts]), far, eps, 1)
-        m = g_m[gsel] + g_m2
-        fallback = _point_share(n_blocked[pts] + n_blocked2, n_cast[pts] + n_cast2)[sub_point]
-        factor[gsel] = _factor(total[pts][sub_point], m, _visible_share(sums[gsel] + sums2, m, fallback), sub_wl, k)
-        rays_cast += nr2
-    return factor, rays_cast, int(fine.sum())
+    sums, g_m, n_blocked, n_cast, rays_cast = _cast(fg, rays, x, nn, g_point, g_ref, gstart, alloc,
+                                                    np.full(n_pts, k1, np.int64), pid, far, eps, 0)
+    region = _neighbourhoods(leaf, fg.within_patch)
+    n_fine = n_pts if k1 >= k else 0
+    if k1 < k:
+        mixed = (n_blocked > 0) & (n_blocked < n_cast)
+        uniq, inv = np.unique(region, return_inverse=True)
+        mixed_around = np.bincount(inv, weights=mixed, minlength=len(uniq))[inv] - mixed
+        points_around = np.bincount(inv, minlength=len(uniq))[inv]
+        fine = ((mixed_around > 0) | (points_around < FEW_POINTS)) & (n_cast > 0)
+        n_fine = int(fine.sum())
+        if n_fine:
+            sums2, g_m2, _, _, nr2 = _cast(fg, rays, x, nn, g_point, g_ref, gstart, alloc,
+                                           np.where(fine, k - k1, 0).astype(np.int64), pid, far, eps, 1)
+            sums += sums2
+            g_m += g_m2
+            rays_cast += nr2
+    vis = _pooled_visibility(region, gstart, g_ref, sums, g_m, wl, np.clip(g_v, 0.0, 1.0))
+    return vis, rays_cast, n_fine
 
 
 def gather_correction(fg: FinalGather, face_ids: np.ndarray, barycentrics: np.ndarray,
@@ -688,7 +833,7 @@ def gather_correction(fg: FinalGather, face_ids: np.ndarray, barycentrics: np.nd
         lf = np.ascontiguousarray(node[a:b])
         h_out = np.zeros((b - a, 3))
         t1 = time.perf_counter()
-        groups, g_w, g_ref = _point_groups(x, nn, lf, fg.tables, h_out)
+        groups, g_w, g_ref, g_v = _point_groups(x, nn, lf, fg.tables, h_out)
         gstart = np.concatenate([[0], np.cumsum(groups)])
         ng = int(gstart[-1])
         g_point = np.repeat(np.arange(b - a), groups)
@@ -696,11 +841,10 @@ def gather_correction(fg: FinalGather, face_ids: np.ndarray, barycentrics: np.nd
         t2 = time.perf_counter()
         fg.stats.seconds_links += t2 - t1
         pid = np.arange(a, b, dtype=np.int64)
-        factor, nr, n_fine = _shadow_rays(fg, rays, x, nn, lf, g_point, g_ref, gstart, wl, fg.rays_per_point,
-                                          pid, far, eps)
+        factor, nr, n_fine = _shadow_rays(fg, rays, x, nn, lf, g_point, g_ref, g_v, gstart, wl,
+                                          fg.rays_per_point, pid, far, eps)
         fg.stats.points_fine += n_fine
-        for ch in range(3):
-            h_out[:, ch] += np.bincount(g_point, weights=factor * g_w[:, ch], minlength=b - a)
+        _add_groups(gstart, factor, g_w, h_out)
         fg.stats.seconds_shadow_rays += time.perf_counter() - t2
         gathered[a:b] = h_out
         fg.stats.point_links += ng

@@ -125,6 +125,7 @@ class RefineStats:
     forced: int = 0
     deferred: int = 0
     dropped_occluded: int = 0
+    kept_occluded_sky: int = 0
     culled: int = 0
     split_receiver: int = 0
     split_emitter: int = 0
@@ -360,8 +361,16 @@ class Refiner:
         # floor from the sky through its window, the outer faces of its walls inside it).
         good &= ~(distant_cluster & self.splittable(r) & ~low & (v > 0) & (v < 1) & (vis != VIS_FULL))
         good &= ~(cells_mixed & self.splittable(r))
-        st.dropped_occluded += int((good & occluded).sum())
-        accept = dark | (good & ~occluded)
+        # A link from a distant light or a sky portal whose fresh rays were all blocked is kept
+        # (V = 0): the final gather re-estimates every link it is given at each texel, so
+        # dropping these would keep only the links whose rays happened to get through and then
+        # take that luck away - the classroom's skylight through its windows 5.7 % dark. Other
+        # emitters' are dropped (0.14 % of error on the bathroom for 2.4x the links, +1.1 GiB).
+        sky = self._from_sky(e)
+        drop = good & occluded & ~sky
+        st.dropped_occluded += int(drop.sum())
+        st.kept_occluded_sky += int((good & occluded & sky).sum())
+        accept = dark | (good & ~drop)
         split = need_v & ~good & ~conv
         st.deferred += int(dark.sum())
         # Choose the side to split.
@@ -394,7 +403,7 @@ class Refiner:
         do_e = split & ~do_r & (area_e > 0) & np.where(full_pair, emitter_term > 0.5 * thr.eps_max, True)
         forced = split & ~do_r & ~do_e
         st.forced += int(forced.sum())
-        keep = accept | (forced & ~occluded)
+        keep = accept | (forced & ~(occluded & ~sky))      # the same for links at area_min
         fine = keep & curved & (vis != VIS_DEFERRED)
         if np.any(fine):
             cand.f[fine] = fine_means(self.h, r[fine], e[fine])
@@ -434,6 +443,14 @@ class Refiner:
         f_hi[idx[inside]] = 0.0
         mixed[idx] = both & (self.h.nodes.kind[r[idx]] == CLUSTER)
         return mixed
+
+    def _from_sky(self, e: np.ndarray) -> np.ndarray:
+        """(L,) bool: emitters that are distant lights or sky portals."""
+        out = e < 0
+        ps = self.rays.portals
+        if ps is not None and len(ps.nodes):
+            out |= (e >= 0) & (ps.source_of_nodes(self.h, np.maximum(e, 0)) >= 0)
+        return out
 
     def _portal_directions(self, r, e, f, f_dev, f_hi) -> np.ndarray | None:
         """Links from a sky portal carry its weight of the direction between their ends

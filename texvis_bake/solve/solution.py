@@ -5,7 +5,8 @@ Every later stage (vertex colours, lightmap texels, reports) reads radiosity onl
 to the leaf element containing it, and the leaf's smooth-shaded value is interpolated from its
 corner values. A corner value is the area-weighted mean, over the leaves that share that corner
 within one smoothing group (same object, no crease sharper than 35 degrees), of each leaf's
-radiosity field (held at its four samples) extrapolated to the corner.
+radiosity field (held at its four samples) extrapolated to the corner; leaves that another
+surface cuts count only where no uncut leaf shares the corner.
 """
 from __future__ import annotations
 
@@ -20,6 +21,9 @@ from ..prepare.hierarchy import CLUSTER, ELEMENT
 from .gather import corner_extrapolation
 
 CORNERS = corner_extrapolation()
+# Weight of a contact-cut leaf in a shared corner's mean, relative to its area (only corners
+# that cut leaves alone share keep their mean).
+CUT_LEAF_WEIGHT = 1e-9
 
 _BACK_TRI = np.array([0, 2, 1, 3])
 
@@ -103,6 +107,9 @@ class Solution:
     # (n_nodes,3) W/m^2 the convolution textures carry from their sources; None: ``b``. With ray
     # transport of indirect light (solve.transport) the textures carry the exitance only.
     texture_source_b: np.ndarray | None = None
+    # (n_nodes,) bool leaves that another surface cuts (solve.transport.cut_by_contact): their
+    # value mixes the light of both sides, so it does not enter their neighbours' corners.
+    contact_cut: np.ndarray | None = None
     _corner: np.ndarray | None = field(default=None, repr=False)
     _corner_ids: tuple | None = field(default=None, repr=False)
 
@@ -161,7 +168,13 @@ class Solution:
         leaves, nv, valid, inv, k = self.corner_index()
         if len(leaves):
             m = len(leaves)
-            w = np.repeat(nd.area[leaves], 4)[valid]
+            w = nd.area[leaves]
+            if self.contact_cut is not None:
+                # A cut leaf holds the mean of two sides of a contact (the wall across a ceiling
+                # line: the plenum's skylight and the room's shade); a corner it shares with uncut
+                # leaves takes theirs, so inside it the light ramps from one side's to the other's.
+                w = np.where(self.contact_cut[leaves], CUT_LEAF_WEIGHT * w, w)
+            w = np.repeat(w, 4)[valid]
             # Each leaf's own field extrapolated to its corners, then averaged over the leaves
             # sharing the corner.
             ext = CORNERS[np.where(nv == 4, 0, 1)]                       # (m,4,4)

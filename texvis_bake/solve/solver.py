@@ -21,7 +21,7 @@ from ..limits import Budget
 from ..prepare import Prepared
 from ..prepare.directions import DIRS
 from ..radiometry import LUMINANCE
-from ..prepare.hierarchy import CLUSTER
+from ..prepare.hierarchy import CLUSTER, ELEMENT
 from .energy import normalise, trace_targets
 from .exposure import estimate_display_white
 from .gather import PUSH, gather, push_pull, receiver_balance
@@ -32,8 +32,8 @@ from .convolution.decide import ConvParams, CutoutBlockers, Decider
 from .convolution.textures import ConvTextures
 from .solution import Solution
 from .krylov import gmres_cycle
-from .transport import (NOISY_RAYS, build_transport, merge_transports, rays_for_noise, rays_per_leaf, split_for_indirect,
-                        sum_bounces)
+from .transport import (NOISY_RAYS, build_transport, cut_by_contact, merge_transports, rays_for_noise, rays_per_leaf,
+                        split_for_indirect, sum_bounces)
 
 
 @dataclass
@@ -447,10 +447,12 @@ def solve(prepared: Prepared, cfg: SolverConfig, progress=None, budget: Budget |
         links = links.take(~redo)
     state.grow()
     texture_source_b = None
+    contact_cut = None
     if cfg.indirect == "rays":
         if progress:
             progress(f"indirect light: tracing rays from {int((h.nodes.n_children[:h.nodes.n] == 0).sum()):,} leaves")
         texture_source_b = _rays_indirect(prepared, cfg, params, state, links, textures, stats, budget, progress)
+        contact_cut = _contact_cut_leaves(prepared, stats)
     else:
         # Residual: one more sweep measures how far the answer is from a fixed point.
         b_before = state.b.copy()
@@ -464,7 +466,21 @@ def solve(prepared: Prepared, cfg: SolverConfig, progress=None, budget: Budget |
     return Solution(prepared=prepared, links=links, b=state.b, b_samples=state.b_samples,
                     params=params, stats=stats, refine_stats=refiner.stats,
                     textures=textures, decide_stats=decider.stats if decider else None,
-                    texture_source_b=texture_source_b)
+                    texture_source_b=texture_source_b, contact_cut=contact_cut)
+
+
+def _contact_cut_leaves(prepared, stats) -> np.ndarray:
+    """(n_nodes,) bool: reflecting leaf elements that another surface cuts (the refiner's
+    leaves included), for the smooth shading (Solution.contact_cut)."""
+    t0 = time.perf_counter()
+    nd = prepared.hierarchy.nodes
+    n = nd.n
+    leaves = np.nonzero((nd.n_children[:n] == 0) & (nd.kind[:n] == ELEMENT) & (nd.rho_max[:n] > 0))[0]
+    cut = np.zeros(n, dtype=bool)
+    cut[leaves] = cut_by_contact(prepared, leaves)
+    stats.indirect["contact_cut_leaves"] = int(cut.sum())
+    stats.indirect["seconds_contact"] = time.perf_counter() - t0
+    return cut
 
 
 # Leaf width over harmonic mean distance to nearby surfaces above which a leaf is split for the

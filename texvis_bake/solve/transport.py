@@ -274,6 +274,41 @@ def _rim_inverse_distance(inv: np.ndarray) -> np.ndarray:
 # Probe rays per leaf for the split test (4 x 4 strata) and most rounds of splitting.
 PROBE_SIDE = 4
 SPLIT_ROUNDS = 8
+# Leaves that a contact cuts are split this many levels below area_min (4x finer across).
+CONTACT_LEVELS = 2
+# In-plane probes from a leaf's centre stop this fraction short of its corners and edge
+# midpoints: a contact along the leaf's own edge (a wall's foot on the floor) does not cut it.
+CONTACT_REACH = 0.98
+
+
+def cut_by_contact(prepared, ids: np.ndarray) -> np.ndarray:
+    """(k,) bool: whether another surface cuts leaf element ``ids[i]`` - crosses or touches it
+    inside its outline (a ceiling meeting a wall below the wall's top, a wall slab standing on a
+    floor that runs on under it). Eight segments from the centre to the corners and edge
+    midpoints, ``epsilon_m`` above the leaf's plane, are tested for occlusion; one blocked means
+    the leaf holds light of two sides of a surface. A leaf's indirect light is one smooth
+    field, so such a leaf carries the light of one side (the plenum over a ceiling lit by the
+    sky) onto the other (the wall below it)."""
+    nd = prepared.hierarchy.nodes
+    rays = prepared.rays
+    ids = np.asarray(ids, dtype=np.int64)
+    if len(ids) == 0:
+        return np.zeros(0, dtype=bool)
+    v = nd.verts[ids]
+    nv = nd.nverts[ids]
+    c = nd.centre[ids]
+    lift = rays.epsilon_m * nd.normal[ids]
+    corner = v.copy()
+    tri = nv == 3
+    corner[tri, 3] = v[tri, 2]                                  # a triangle's third corner twice
+    mids = 0.5 * (corner + np.roll(corner, -1, axis=1))
+    mids[tri, 2] = 0.5 * (v[tri, 2] + v[tri, 0])
+    mids[tri, 3] = mids[tri, 2]
+    ends = np.concatenate([corner, mids], axis=1)               # (k,8,3)
+    ends = c[:, None, :] + CONTACT_REACH * (ends - c[:, None, :]) + lift[:, None, :]
+    start = np.repeat(c + lift, 8, axis=0)
+    blocked = rays.occluded(start, ends.reshape(-1, 3))
+    return blocked.reshape(-1, 8).any(axis=1)
 
 
 def split_for_indirect(prepared, alpha: float, area_min_m2: float, seed: int,
@@ -282,7 +317,9 @@ def split_for_indirect(prepared, alpha: float, area_min_m2: float, seed: int,
     distance to the surfaces around it (Ward's split-sphere bound on how fast irradiance from
     nearby geometry varies: near a concave edge or a contact that distance shrinks, far from
     everything it grows; an opening's rim counts at its distance, see _rim_inverse_distance),
-    or until its children would be smaller than ``area_min_m2``.
+    or until its children would be smaller than ``area_min_m2``; leaves that a contact cuts
+    (:func:`cut_by_contact`) go on down to ``area_min_m2 / 4**CONTACT_LEVELS``, so that the
+    light of one side reaches no further than such a leaf into the other.
     A leaf's indirect light is one value (smooth-shaded between leaves), so this is what
     resolves the indirect light along edges and contacts. Returns counts per round."""
     h = prepared.hierarchy
@@ -291,28 +328,39 @@ def split_for_indirect(prepared, alpha: float, area_min_m2: float, seed: int,
     k = PROBE_SIDE * PROBE_SIDE
     n = nd.n
     todo = np.nonzero((nd.n_children[:n] == 0) & (nd.kind[:n] == ELEMENT) & (nd.rho_max[:n] > 0))[0]
+    contact_min = area_min_m2 / 4.0 ** CONTACT_LEVELS
     split_per_round = []
+    contact_per_round = []
     probed = 0
-    for _ in range(SPLIT_ROUNDS):
-        todo = todo[nd.area[todo] >= 4.0 * area_min_m2]
+    contact_probes = 0
+    for _ in range(SPLIT_ROUNDS + CONTACT_LEVELS):
+        todo = todo[nd.area[todo] >= 4.0 * contact_min]
         if len(todo) == 0:
             break
-        inv_mean = np.zeros(len(todo))
-        for c0, m, _, (prim, t, _, _) in _cosine_ray_chunks(prepared, todo, PROBE_SIDE, rng):
+        big = nd.area[todo] >= 4.0 * area_min_m2
+        wide = todo[big]
+        inv_mean = np.zeros(len(wide))
+        for c0, m, _, (prim, t, _, _) in _cosine_ray_chunks(prepared, wide, PROBE_SIDE, rng):
             inv = np.where(prim >= 0, 1.0 / np.maximum(t, 1e-9), 0.0)
             inv = _rim_inverse_distance(inv.reshape(m, PROBE_SIDE, PROBE_SIDE))
             inv_mean[c0:c0 + m] = inv.reshape(m, k).mean(axis=1)
             probed += len(prim)
-        width = np.linalg.norm(nd.hi[todo] - nd.lo[todo], axis=1)
-        split = todo[width * inv_mean > alpha]          # width > alpha * harmonic mean distance
-        split_per_round.append(int(len(split)))
+        width = np.linalg.norm(nd.hi[wide] - nd.lo[wide], axis=1)
+        near = wide[width * inv_mean > alpha]          # width > alpha * harmonic mean distance
+        cut = todo[cut_by_contact(prepared, todo)]
+        contact_probes += 8 * len(todo)
+        cut = np.setdiff1d(cut, near, assume_unique=True)
+        split = np.concatenate([near, cut])
+        split_per_round.append(int(len(near)))
+        contact_per_round.append(int(len(cut)))
         if len(split) == 0:
             break
         first = h.subdivide(split)
         todo = (first[:, None] + np.arange(4)[None, :]).reshape(-1)
         if budget is not None:
             budget.check("splitting elements for indirect light")
-    return {"split_per_round": split_per_round, "probe_rays": int(probed), "alpha": float(alpha)}
+    return {"split_per_round": split_per_round, "contact_split_per_round": contact_per_round,
+            "probe_rays": int(probed), "contact_probe_rays": int(contact_probes), "alpha": float(alpha)}
 
 
 @dataclass
