@@ -757,9 +757,11 @@ def _shadow_rays(fg: FinalGather, rays, x, nn, leaf, g_point, g_ref, g_v, gstart
     group's rays that reach the emitter, drawn toward its neighbours' share for the same emitter
     (:func:`_pooled_visibility`; neighbours: the points of the lowest ancestor of its leaf that
     holds DECIDE_POINTS, :func:`_neighbourhoods`); a group none of whose neighbourhood cast a ray
-    to that emitter keeps g_v. The light is then sum_g w_g V_g: the unoccluded light exact, only
-    the visibility estimated - where every point sees a sliver of a sky cell through one gap, a
-    point whose one ray got through reads its neighbourhood's share, not k times it (speckles).
+    to that emitter keeps g_v; a point that cast all ``k`` rays (a penumbra crosses its
+    neighbourhood) keeps its own share. The light is then sum_g w_g V_g: the unoccluded light
+    exact, only the visibility estimated - where every point sees a sliver of a sky cell through
+    one gap, the point whose first ray got through reads its neighbourhood's share, not k/4
+    times it (speckles).
 
     Adaptive: every point first casts k/4 rays (at least COARSE_RAYS_MIN) and goes on to all
     ``k`` where the first rays of *another* point of its neighbourhood disagreed (some blocked,
@@ -790,6 +792,13 @@ def _shadow_rays(fg: FinalGather, rays, x, nn, leaf, g_point, g_ref, g_v, gstart
             g_m += g_m2
             rays_cast += nr2
     vis = _pooled_visibility(region, gstart, g_ref, sums, g_m, wl, np.clip(g_v, 0.0, 1.0))
+    if n_fine and k1 < k:
+        # A texel that cast all k rays sits where a penumbra crosses its neighbourhood: its own
+        # share is the local answer (pooling would flatten a soft shadow's gradient across the
+        # neighbourhood: the Cornell box's penumbra error 0.0096 -> 0.0139); its rays still
+        # inform its coarse neighbours' pooled share.
+        own = fine[g_point] & (sums[:, 1] > 0) & (g_m > 0)
+        vis[own] = sums[own, 0] / sums[own, 1]
     return vis, rays_cast, n_fine
 
 
