@@ -492,18 +492,25 @@ def _allocate(gstart, wl, k, seed, pid):
 
 
 @njit(cache=True, parallel=True)
-def _visible_sums(g_m, r0, blocked, kern):
-    """Per group (G,3): the kernel weight of its rays that reach the emitter, of all its rays,
-    and how many reach it."""
-    k = g_m.shape[0]
-    out = np.zeros((k, 3))
-    for g in prange(k):
-        for r in range(r0[g], r0[g] + g_m[g]):
-            out[g, 1] += kern[r]
-            if not blocked[r]:
-                out[g, 0] += kern[r]
-                out[g, 2] += 1.0
-    return out
+def _visible_sums(gstart, g_m, r0, blocked, kern, sums, n_blocked, n_cast):
+    """Per group into ``sums`` (G,2): the kernel weight of its rays that reach the emitter and
+    of all its rays; per point: its light-carrying rays (kernel > 0) that were blocked, and
+    all of them."""
+    for i in prange(gstart.shape[0] - 1):
+        nb = 0.0
+        nc = 0.0
+        for g in range(gstart[i], gstart[i + 1]):
+            for r in range(r0[g], r0[g] + g_m[g]):
+                w = kern[r]
+                sums[g, 1] += w
+                if w > 0.0:
+                    nc += 1.0
+                    if blocked[r]:
+                        nb += 1.0
+                if not blocked[r]:
+                    sums[g, 0] += w
+        n_blocked[i] = nb
+        n_cast[i] = nc
 
 
 # ---------------------------------------------------------------------------- driver
@@ -606,7 +613,7 @@ VIS_FLOOR = 0.1
 
 def _cast(fg: FinalGather, rays, x, nn, g_point, g_ref, gstart, share, k, pid, far, eps, stage):
     """``k[i]`` shadow rays for point i shared by its groups in proportion to ``share``
-    (:func:`_allocate`): (visible sums per group (G,3) as
+    (:func:`_allocate`): (visible sums per group (G,2) as
     _visible_sums gives them, rays per group (G,), rays blocked per point, rays cast per
     point); the per-point counts are of the rays that carry light (kernel > 0: a ray under the
     receiver's horizon meets the receiver itself and tells nothing)."""
@@ -618,18 +625,15 @@ def _cast(fg: FinalGather, rays, x, nn, g_point, g_ref, gstart, share, k, pid, f
     targets = np.zeros((nr, 3))
     kern = np.zeros(nr)
     t = fg.tables
-    groups = np.diff(gstart)
-    g_local = np.arange(len(g_point)) - np.repeat(gstart[:-1], groups)
+    g_local = np.arange(len(g_point)) - gstart[g_point]
     _rays(x, nn, g_point, g_local, g_ref, g_m, r0[:-1], t[11], t[12], t[13], t[16], fg.half_angle, seed, pid,
           far, eps, origins, targets, kern)
     stop = portal_blocked(fg.sol.prepared.directional, np.repeat(g_ref, g_m)) if nr else None
     blocked = rays.occluded(origins, targets, stop) if nr else np.zeros(0, dtype=bool)
-    sums = _visible_sums(g_m, r0[:-1], blocked, kern)
     n_pts = len(gstart) - 1
-    ray_point = np.repeat(g_point, g_m)
-    carries = kern > 0
-    n_blocked = np.bincount(ray_point, weights=blocked & carries, minlength=n_pts)
-    n_cast = np.bincount(ray_point, weights=carries, minlength=n_pts)
+    sums = np.zeros((len(g_m), 2))
+    n_blocked, n_cast = np.zeros(n_pts), np.zeros(n_pts)
+    _visible_sums(gstart, g_m, r0[:-1], blocked, kern, sums, n_blocked, n_cast)
     return sums, g_m, n_blocked, n_cast, nr
 
 
@@ -654,7 +658,7 @@ def _neighbourhoods(leaf: np.ndarray, parent: np.ndarray) -> np.ndarray:
 
 def _pooled_visibility(region: np.ndarray, gstart: np.ndarray, g_ref: np.ndarray, sums: np.ndarray,
                        m: np.ndarray, light: np.ndarray, fallback: np.ndarray) -> np.ndarray:
-    """(G,) each group's visibility: its own rays' share ``sums`` (G,3 as _visible_sums) drawn
+    """(G,) each group's visibility: its own rays' share ``sums`` (G,2 as _visible_sums) drawn
     toward the mean share of the groups of its point's neighbourhood ``region`` (k,) to the same
     emitter ``g_ref`` (weighted by their unoccluded light ``light`` (G,)), as far as the
     neighbourhood's points look alike (a beta-binomial posterior mean). The spread of their
