@@ -657,7 +657,8 @@ def _neighbourhoods(leaf: np.ndarray, parent: np.ndarray) -> np.ndarray:
 
 
 def _pooled_visibility(region: np.ndarray, gstart: np.ndarray, g_ref: np.ndarray, sums: np.ndarray,
-                       m: np.ndarray, light: np.ndarray, fallback: np.ndarray) -> np.ndarray:
+                       m: np.ndarray, light: np.ndarray, fallback: np.ndarray,
+                       keep_own: np.ndarray | None = None) -> np.ndarray:
     """(G,) each group's visibility: its own rays' share ``sums`` (G,2 as _visible_sums) drawn
     toward the mean share of the groups of its point's neighbourhood ``region`` (k,) to the same
     emitter ``g_ref`` (weighted by their unoccluded light ``light`` (G,)), as far as the
@@ -669,20 +670,26 @@ def _pooled_visibility(region: np.ndarray, gstart: np.ndarray, g_ref: np.ndarray
     gets through: every point reads the mean, no speckles). The mean weighs points by light,
     not rays: which points cast more rays depends on what their neighbours' rays met, so a mean
     over rays would lean toward the points that took more. ``fallback`` (G,) where no group of
-    the neighbourhood to that emitter has a ray that carried light."""
+    the neighbourhood to that emitter has a ray that carried light; ``keep_own`` (G,) bool:
+    groups that keep their own share (their rays still inform the mean)."""
     out = np.empty(len(g_ref))
     if len(g_ref) == 0:
         return out
+    has = (sums[:, 1] > 0) & (m > 0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        own = np.where(has, sums[:, 0] / np.where(has, sums[:, 1], 1.0), 0.0)
+    weight = np.where(has, np.maximum(light, 1e-300), 0.0)       # 0: no ray of its own says anything
+    keep = np.zeros(len(g_ref), dtype=bool) if keep_own is None else keep_own
     order = np.argsort(region, kind="stable")
     cut = np.concatenate([[0], np.nonzero(np.diff(region[order]))[0] + 1, [len(region)]])
-    _pool_regions(order, cut, gstart, g_ref, np.ascontiguousarray(sums[:, 0]), np.ascontiguousarray(sums[:, 1]),
-                  m, light, fallback, out)
+    _pool_regions(order, cut, gstart, g_ref, own, weight, m, keep, fallback, out)
     return out
 
 
 @njit(cache=True, parallel=True)
-def _pool_regions(order, cut, gstart, g_ref, s_vis, s_all, m, light, fallback, out):
-    """_pooled_visibility per neighbourhood: the points ``order[cut[r]:cut[r + 1]]``."""
+def _pool_regions(order, cut, gstart, g_ref, own, weight, m, keep, fallback, out):
+    """_pooled_visibility per neighbourhood: the points ``order[cut[r]:cut[r + 1]]``; ``own``
+    (G,) a group's share, ``weight`` (G,) its weight in the mean (0: it has no share)."""
     for r in prange(cut.shape[0] - 1):
         ng = 0
         for j in range(cut[r], cut[r + 1]):
@@ -708,10 +715,9 @@ def _pool_regions(order, cut, gstart, g_ref, s_vis, s_all, m, light, fallback, o
             n_c = 0
             for t in range(a, b):
                 g = idx[o[t]]
-                if s_all[g] > 0.0 and m[g] > 0:
-                    w = max(light[g], 1e-300)
-                    w_sum += w
-                    h_sum += w * s_vis[g] / s_all[g]
+                if weight[g] > 0.0:
+                    w_sum += weight[g]
+                    h_sum += weight[g] * own[g]
                     n_c += 1
             if w_sum <= 0.0:
                 for t in range(a, b):
@@ -724,11 +730,10 @@ def _pool_regions(order, cut, gstart, g_ref, s_vis, s_all, m, light, fallback, o
             q = 0.0
             for t in range(a, b):
                 g = idx[o[t]]
-                if s_all[g] > 0.0 and m[g] > 0:
-                    w = max(light[g], 1e-300)
-                    d = s_vis[g] / s_all[g] - pooled
-                    spread += w * d * d
-                    q += w / m[g]
+                if weight[g] > 0.0:
+                    d = own[g] - pooled
+                    spread += weight[g] * d * d
+                    q += weight[g] / m[g]
             spread /= w_sum
             q /= w_sum
             p = pooled * (1.0 - pooled)
@@ -737,16 +742,16 @@ def _pool_regions(order, cut, gstart, g_ref, s_vis, s_all, m, light, fallback, o
             tau2 = min(max(tau2, 0.0), p)
             for t in range(a, b):
                 g = idx[o[t]]
-                if s_all[g] > 0.0 and m[g] > 0:
-                    weight = 1.0
-                    if n_c > 1:
-                        mt = m[g] * tau2
-                        den = mt + p - tau2
-                        if den > 0.0:
-                            weight = mt / den
-                    out[g] = pooled + weight * (s_vis[g] / s_all[g] - pooled)
-                else:
+                if weight[g] <= 0.0:
                     out[g] = pooled
+                    continue
+                shrink = 1.0
+                if n_c > 1 and not keep[g]:
+                    mt = m[g] * tau2
+                    den = mt + p - tau2
+                    if den > 0.0:
+                        shrink = mt / den
+                out[g] = pooled + shrink * (own[g] - pooled)
             a = b
 
 
@@ -795,14 +800,12 @@ def _shadow_rays(fg: FinalGather, rays, x, nn, leaf, g_point, g_ref, g_v, gstart
             sums += sums2
             g_m += g_m2
             rays_cast += nr2
-    vis = _pooled_visibility(region, gstart, g_ref, sums, g_m, wl, np.clip(g_v, 0.0, 1.0))
-    if n_fine and k1 < k:
-        # A texel that cast all k rays sits where a penumbra crosses its neighbourhood: its own
-        # share is the local answer (pooling would flatten a soft shadow's gradient across the
-        # neighbourhood: the Cornell box's penumbra error 0.0096 -> 0.0139); its rays still
-        # inform its coarse neighbours' pooled share.
-        own = fine[g_point] & (sums[:, 1] > 0) & (g_m > 0)
-        vis[own] = sums[own, 0] / sums[own, 1]
+    # A texel that cast all k rays sits where a penumbra crosses its neighbourhood: its own
+    # share is the local answer (pooling would flatten a soft shadow's gradient across the
+    # neighbourhood: the Cornell box's penumbra error 0.0096 -> 0.0139); its rays still inform
+    # its coarse neighbours' pooled share.
+    keep_own = fine[g_point] if n_fine and k1 < k else None
+    vis = _pooled_visibility(region, gstart, g_ref, sums, g_m, wl, np.clip(g_v, 0.0, 1.0), keep_own)
     return vis, rays_cast, n_fine
 
 
