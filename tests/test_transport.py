@@ -263,6 +263,36 @@ def test_slowly_decaying_light_is_summed_to_the_tolerance():
         prepared.close()
 
 
+def test_a_trapped_pair_is_summed_alone_while_the_rest_has_converged():
+    """Two reflectance-1 leaves whose rays all land on each other (faces a fraction of a
+    millimetre apart) gain the same light every bounce; the rest of a reflectance-0.5 room has
+    converged long before max_bounces (none of its rays reaches into the gap). The pair goes on
+    alone (local steps) to max_bounces: the room's answer is the exact sum within the tolerance,
+    for far fewer whole bounces, and the pair's light is summed as far as the bounces went (a
+    GMRES step passes its light on once at most), finite and reported."""
+    from texvis_bake.solve.transport import RayTransport
+
+    rng = np.random.default_rng(3)
+    m, k = 400, 16
+    hit = rng.integers(2, m, size=(m, k))
+    hit[0], hit[1] = 1, 0                                  # the pair sees only itself
+    tr = RayTransport(np.arange(m), np.arange(m), np.arange(0, m * k + 1, k), hit.reshape(-1).astype(np.int32), k)
+    rho = np.full((m, 3), 0.5)
+    rho[:2] = 1.0
+    r = rng.random((m, 3))
+    a = _transport_matrix(tr).multiply(rho[:, :1]).tocsr()
+    plain, term, partial = np.zeros((m, 3)), r, {}
+    for d in range(1, 65):
+        term = a @ term
+        plain += term
+        partial[d] = plain.copy()
+    res = sum_bounces(tr, rho, r, tol_abs=1e-6, max_bounces=64)
+    assert res.bounces < 40 and res.local_steps > 0 and res.bounces + res.local_steps <= 64
+    assert res.trapped and not res.converged and res.trapped_leaves == 2
+    assert np.all(res.b_leaf[:2] >= partial[32][:2]) and np.all(res.b_leaf[:2] <= plain[:2] + 1e-9)
+    np.testing.assert_allclose(res.b_leaf[2:], plain[2:], rtol=0, atol=1e-6 / 0.5 * 1.01)
+
+
 LEDGE_Y = 1.45
 
 

@@ -549,6 +549,8 @@ def _rays_indirect(prepared: Prepared, cfg: SolverConfig, params: ResolvedParame
         "method": "rays", "rays_per_leaf": int(tr.rays_per_leaf), "receivers": int(len(tr.receivers)),
         "rays": int(tr.rays_cast), "rays_landing": int(len(tr.hit_leaf)),
         "bounces": int(res.bounces), "max_bounces": int(cfg.max_bounces), "krylov_steps": int(res.krylov_steps),
+        "local_steps": int(res.local_steps), "trapped_leaves": int(res.trapped_leaves),
+        "trapped_area_m2": float(res.trapped_area_m2),
         "residual_rel": float(stats.residual_rel), "converged": bool(res.converged), "trapped": bool(res.trapped),
         "decay_per_bounce": round(float(res.decay), 5), "bytes": int(tr.nbytes), **first,
         **stats.indirect,

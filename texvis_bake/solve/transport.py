@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numba import njit, prange
@@ -56,6 +56,7 @@ class RayTransport:
     rays_per_leaf: int
     rays_cast: int = 0
     seconds: float = 0.0
+    _by_leaf: tuple | None = field(default=None, repr=False, compare=False)
 
     @property
     def nbytes(self) -> int:
@@ -65,6 +66,20 @@ class RayTransport:
         """(R,3): for each receiver, (1/K) * sum of ``b_leaf`` (L,3) over the leaves its rays hit."""
         return _gather(self.offsets, self.hit_leaf, np.ascontiguousarray(b_leaf, dtype=np.float64),
                        1.0 / self.rays_per_leaf)
+
+    def mean_hit_radiosity_at(self, rows: np.ndarray, b_leaf: np.ndarray) -> np.ndarray:
+        """(m,3): :meth:`mean_hit_radiosity` for the receivers ``rows`` (m,) (indices into
+        ``receivers``) alone."""
+        return _gather_rows(self.offsets, self.hit_leaf, np.ascontiguousarray(b_leaf, dtype=np.float64),
+                            1.0 / self.rays_per_leaf, np.ascontiguousarray(rows, dtype=np.int64))
+
+    def receivers_hitting(self, rows: np.ndarray) -> np.ndarray:
+        """(m,) int64, sorted: indices into ``receivers`` of those with a ray that lands on one
+        of the leaf rows ``rows``. The transpose of the rays is built on the first call."""
+        if self._by_leaf is None:
+            self._by_leaf = _hits_by_leaf(self.offsets, self.hit_leaf, len(self.leaves))
+        start, recv = self._by_leaf
+        return _receivers_of(start, recv, np.ascontiguousarray(rows, dtype=np.int64), len(self.receivers))
 
     def first_bounce_noise(self, first_leaf: np.ndarray, rho_receiver: np.ndarray,
                            radiosity_receiver: np.ndarray, area_receiver: np.ndarray) -> float:
@@ -101,6 +116,92 @@ def _gather(offsets, hit_leaf, b, inv_k):
         out[k, 1] = s1 * inv_k
         out[k, 2] = s2 * inv_k
     return out
+
+
+@njit(parallel=True, cache=True)
+def _gather_rows(offsets, hit_leaf, b, inv_k, rows):
+    """_gather for the receivers ``rows`` (m,) only."""
+    out = np.zeros((rows.shape[0], 3))
+    for i in prange(rows.shape[0]):
+        k = rows[i]
+        s0 = 0.0
+        s1 = 0.0
+        s2 = 0.0
+        for q in range(offsets[k], offsets[k + 1]):
+            j = hit_leaf[q]
+            s0 += b[j, 0]
+            s1 += b[j, 1]
+            s2 += b[j, 2]
+        out[i, 0] = s0 * inv_k
+        out[i, 1] = s1 * inv_k
+        out[i, 2] = s2 * inv_k
+    return out
+
+
+@njit(parallel=True, cache=True)
+def _bounce_into(offsets, hit_leaf, b, inv_k, receivers, rho_r, out):
+    """out[receivers[k]] = rho_r[k] * _gather(...)[k]: one application of A, in place."""
+    for k in prange(offsets.shape[0] - 1):
+        s0 = 0.0
+        s1 = 0.0
+        s2 = 0.0
+        for q in range(offsets[k], offsets[k + 1]):
+            j = hit_leaf[q]
+            s0 += b[j, 0]
+            s1 += b[j, 1]
+            s2 += b[j, 2]
+        i = receivers[k]
+        out[i, 0] = rho_r[k, 0] * s0 * inv_k
+        out[i, 1] = rho_r[k, 1] * s1 * inv_k
+        out[i, 2] = rho_r[k, 2] * s2 * inv_k
+
+
+@njit(parallel=True, cache=True)
+def _row_abs_max(v):
+    """(L,) max over each row of |v| (L,3)."""
+    out = np.empty(v.shape[0])
+    for i in prange(v.shape[0]):
+        out[i] = max(abs(v[i, 0]), abs(v[i, 1]), abs(v[i, 2]))
+    return out
+
+
+@njit(parallel=True, cache=True)
+def _power(v, area):
+    """sum over rows of (|v0| + |v1| + |v2|) * area."""
+    s = 0.0
+    for i in prange(v.shape[0]):
+        s += (abs(v[i, 0]) + abs(v[i, 1]) + abs(v[i, 2])) * area[i]
+    return s
+
+
+@njit(cache=True)
+def _hits_by_leaf(offsets, hit_leaf, n_leaves):
+    """The rays' transpose: receivers (indices into ``receivers``) of the rays landing on leaf
+    row j are ``recv[start[j]:start[j + 1]]`` (a counting sort)."""
+    start = np.zeros(n_leaves + 1, np.int64)
+    for q in range(hit_leaf.shape[0]):
+        start[hit_leaf[q] + 1] += 1
+    for j in range(n_leaves):
+        start[j + 1] += start[j]
+    fill = start[:-1].copy()
+    recv = np.empty(hit_leaf.shape[0], np.int64)
+    for k in range(offsets.shape[0] - 1):
+        for q in range(offsets[k], offsets[k + 1]):
+            j = hit_leaf[q]
+            recv[fill[j]] = k
+            fill[j] += 1
+    return start, recv
+
+
+@njit(cache=True)
+def _receivers_of(start, recv, rows, n_receivers):
+    """Sorted receivers (indices into ``receivers``) with a ray landing on a leaf row of
+    ``rows``."""
+    seen = np.zeros(n_receivers, np.bool_)
+    for j in rows:
+        for q in range(start[j], start[j + 1]):
+            seen[recv[q]] = True
+    return np.nonzero(seen)[0]
 
 
 @njit(parallel=True, cache=True)
@@ -366,11 +467,12 @@ def split_for_indirect(prepared, alpha: float, area_min_m2: float, seed: int,
 @dataclass
 class IndirectResult:
     """Indirect radiosity (L,3) W/m^2 per leaf (rows of ``RayTransport.leaves``) and how it was
-    reached: ``bounces`` applications of the transport (plain bounces, then Krylov steps), of
-    which ``krylov_steps`` GMRES steps; ``residual_w_m2`` the largest change one more bounce
-    would make at any leaf (b - (I - A) x, measured); ``converged`` whether that is within the
-    tolerance; ``trapped`` when light does not decay (reflectance-1 enclosures), summed to
-    ``max_bounces`` like the references' paths."""
+    reached: ``bounces`` applications of the whole transport (plain bounces, then Krylov steps),
+    of which ``krylov_steps`` GMRES steps, and ``local_steps`` bounces of the few leaves still
+    over the tolerance alone; ``residual_w_m2`` the largest change one more bounce would make at
+    any leaf; ``converged`` whether that is within the tolerance; ``trapped`` when light does not
+    decay (reflectance-1 enclosures), summed to ``max_bounces`` like the references' paths;
+    ``trapped_leaves`` / ``trapped_area_m2`` the leaves still over the tolerance at the end."""
 
     b_leaf: np.ndarray
     bounces: int
@@ -380,6 +482,9 @@ class IndirectResult:
     converged: bool = True
     trapped: bool = False
     decay: float = 0.0
+    local_steps: int = 0
+    trapped_leaves: int = 0
+    trapped_area_m2: float = 0.0
 
     @property
     def last_bounce_w_m2(self) -> float:
@@ -393,6 +498,10 @@ PLAIN_BOUNCES = 6
 KRYLOV_RESTART = 16
 #: A power ratio between successive bounces at or above this is light that does not decay.
 TRAPPED_DECAY = 0.999
+#: Once the rays that land on the leaves still over the tolerance are at most this share of
+#: all rays, the rest of the series is summed on those leaves alone (a bounce of them costs
+#: their rays, not every ray); above twice it, whole bounces resume.
+LOCAL_RAY_SHARE = 1.0 / 16.0
 
 
 def sum_bounces(tr: RayTransport, rho_leaf: np.ndarray, reflected_leaf: np.ndarray, tol_abs: float,
@@ -402,29 +511,41 @@ def sum_bounces(tr: RayTransport, rho_leaf: np.ndarray, reflected_leaf: np.ndarr
     reflection ``r = reflected_leaf`` (L,3) W/m^2 (the direct light's reflected radiosity),
     A = rho M the ray transport with leaf reflectances ``rho_leaf`` (L,3).
 
-    The first bounces are summed plainly; while the series still moves after ``PLAIN_BOUNCES``
-    the rest is the solution of (I - A) x = A r, found by restarted GMRES from the partial sum
-    (each Krylov step is one application of A, the cost of a bounce; inner product weighted by
-    ``area_leaf`` (L,) m^2, i.e. by power). It stops once the residual A r - (I - A) x (what one
-    more bounce of the partial sum would add) changes no leaf by more than ``tol_abs`` W/m^2,
-    or after ``max_bounces`` applications. In a room whose light decays slowly (0.97-0.99 of
-    the power per bounce) plain bounces leave most of the tail unsummed at 64; GMRES sums it in
-    a few tens of steps. A GMRES cycle that does not halve the largest change (light that
-    hardly decays in a few places: reflectance-1 mouldings) hands over to plain bounces from its
-    answer. Light that does not decay at all (a closed reflectance-1 enclosure: I - A is
-    singular) is summed plainly to ``max_bounces``, as far as the references' paths go.
-    ``progress(applications, fraction)``, if given, is called after each application; the
-    fraction is how far the residual has fallen on a log scale toward ``tol_abs``."""
+    The sum is kept as a partial sum x and the light not yet passed on, the residual
+    q = b - (I - A) x with b = A r (the answer is x + (I - A)^-1 q). The first bounces pass all
+    of q on (x += q, q = A q); while the series still moves after ``PLAIN_BOUNCES`` the rest is
+    the solution of (I - A) x = b, found by restarted GMRES from the partial sum (each Krylov
+    step is one application of A, the cost of a bounce; inner product weighted by ``area_leaf``
+    (L,) m^2, i.e. by power). In a room whose light decays slowly (0.97-0.99 of the power per
+    bounce) plain bounces leave most of the tail unsummed at 64; GMRES sums it in a few tens of
+    steps. A GMRES cycle that does not halve the largest change (light that hardly decays in a
+    few places) hands over to plain bounces from its answer. Where only a few leaves are still
+    over the tolerance (two reflectance-1 faces a fraction of a millimetre apart, each ray of
+    one landing on the other: their light grows by the same amount every bounce) their residual
+    alone is passed on, each such step costing only the rays that land on them
+    (``LOCAL_RAY_SHARE``; Southwell's relaxation: the rest of the scene gets exactly what they
+    pass on). It stops once q changes no leaf by more than ``tol_abs`` W/m^2, or after
+    ``max_bounces`` bounces (whole or local). Light that does not decay at all (a closed
+    reflectance-1 enclosure: I - A is singular) is summed plainly to ``max_bounces``, as far as
+    the references' paths go. ``progress(applications, fraction)``, if given, is called after
+    each application; the fraction is how far the residual has fallen on a log scale toward
+    ``tol_abs``."""
     t0 = time.perf_counter()
-    rho_r = np.ascontiguousarray(rho_leaf[tr.receivers])
+    rho_r = np.ascontiguousarray(rho_leaf[tr.receivers], dtype=np.float64)
+    receivers = np.ascontiguousarray(tr.receivers, dtype=np.int64)
     shape = reflected_leaf.shape
-    area = np.ones(shape[0]) if area_leaf is None else np.asarray(area_leaf, dtype=np.float64)
+    area = np.ones(shape[0]) if area_leaf is None else np.ascontiguousarray(area_leaf, dtype=np.float64)
+    ray_counts = np.diff(tr.offsets)
+    local_rays_max = LOCAL_RAY_SHARE * max(len(tr.hit_leaf), 1)
+    inv_k = 1.0 / tr.rays_per_leaf
     applications = 0
+    local = 0
 
     def bounce(v: np.ndarray) -> np.ndarray:
         nonlocal applications
         out = np.zeros(shape)
-        out[tr.receivers] = rho_r * tr.mean_hit_radiosity(v)
+        _bounce_into(tr.offsets, tr.hit_leaf, np.ascontiguousarray(v, dtype=np.float64), inv_k, receivers,
+                     rho_r, out)
         applications += 1
         return out
 
@@ -437,55 +558,94 @@ def sum_bounces(tr: RayTransport, rho_leaf: np.ndarray, reflected_leaf: np.ndarr
         if progress is not None:
             first_resid = resid if first_resid is None else first_resid
             span = math.log(first_resid / tol_abs) if first_resid > tol_abs > 0 else 0.0
-            progress(applications, math.log(first_resid / resid) / span if span > 0 and resid > 0 else 0.0)
+            progress(applications + local,
+                     math.log(first_resid / resid) / span if span > 0 and resid > 0 else 0.0)
 
-    def power(v: np.ndarray) -> float:
-        return float((np.abs(v).sum(axis=1) * area).sum())
+    def row_max(q: np.ndarray) -> np.ndarray:
+        return _row_abs_max(q) if q.size else np.zeros(len(q))
 
-    total = np.zeros(shape)
-    current = np.ascontiguousarray(reflected_leaf, dtype=np.float64)
-    b_first = None                           # A r, the right-hand side
+    def few_over(q_max: np.ndarray):
+        """The leaf rows over the tolerance and the receivers whose rays land on them, if
+        those rays are few enough for local steps; else None."""
+        n_over = int(np.count_nonzero(q_max > tol_abs))
+        if n_over == 0 or n_over > LOCAL_RAY_SHARE * len(q_max):
+            return None
+        held = np.nonzero(q_max > tol_abs)[0]
+        rows = tr.receivers_hitting(held)
+        return (held, rows) if ray_counts[rows].sum() <= local_rays_max else None
+
+    def local_steps(x: np.ndarray, q: np.ndarray, held, limit: int) -> bool:
+        """Pass on the residual of the leaf rows ``held`` (with the receivers hitting them)
+        alone, in place on x and q, growing the set as their light spreads over the tolerance,
+        at most ``limit`` steps; False when the set's rays outgrow twice ``LOCAL_RAY_SHARE``.
+        Only the held rows and the receivers' rows change, so only they are looked at."""
+        nonlocal local
+        held, rows = held
+        while local < limit:
+            touched = receivers[rows]
+            over_t = touched[_row_abs_max(q[touched]) > tol_abs]
+            grown = np.setdiff1d(over_t, held, assume_unique=False)
+            if len(grown):
+                held = np.union1d(held, grown)
+                rows = tr.receivers_hitting(held)
+                if ray_counts[rows].sum() > 2.0 * local_rays_max:
+                    return False
+            q_held = q[held]
+            if not np.any(_row_abs_max(q_held) > tol_abs) and not len(over_t):
+                return True
+            report(float(np.abs(q_held).max()))
+            passed = np.zeros(shape)
+            passed[held] = q_held
+            x[held] += q_held
+            q[held] = 0.0
+            q[receivers[rows]] += rho_r[rows] * tr.mean_hit_radiosity_at(rows, passed)
+            local += 1
+        return True
+
+    def result(x: np.ndarray, q: np.ndarray, krylov: int, decay: float, trapped: bool) -> IndirectResult:
+        # The residual's own bounce is added: x + q = b + A x is one plain step further.
+        q_max = row_max(q)
+        resid = float(q_max.max()) if q.size else 0.0
+        over = q_max > tol_abs
+        return IndirectResult(x + q, applications, resid, time.perf_counter() - t0, krylov_steps=krylov,
+                              converged=resid <= tol_abs, trapped=trapped or (local > 0 and bool(over.any())),
+                              decay=decay, local_steps=local, trapped_leaves=int(over.sum()),
+                              trapped_area_m2=float(area[over].sum()))
+
+    x = np.zeros(shape)
+    q = bounce(reflected_leaf)                # b = A r, the first bounce
+    b_first = q.copy()
     decay = 0.0
-    resid = 0.0
-    while applications < max_bounces:
-        nxt = bounce(current)
-        b_first = nxt if b_first is None else b_first
-        total += nxt
-        resid = float(np.abs(nxt).max()) if nxt.size else 0.0
-        p0, p1 = power(current), power(nxt)
-        decay = p1 / p0 if p0 > 0 else 0.0
-        current = nxt
-        if resid <= tol_abs:
-            return IndirectResult(total, applications, resid, time.perf_counter() - t0, decay=decay)
-        report(resid)
-        if applications >= PLAIN_BOUNCES and decay < TRAPPED_DECAY:
-            break
-    else:
-        # max_bounces plain bounces: the residual is the next bounce, which we have not made.
-        return IndirectResult(total, applications, resid, time.perf_counter() - t0, converged=False,
-                              trapped=decay >= TRAPPED_DECAY, decay=decay)
-    # GMRES on (I - A) x = b from the partial sum x: its residual b - (I - A) x is the next bounce.
-    w = np.sqrt(np.maximum(area, 1e-12 * max(float(area.mean()), 1e-300)))[:, None]
-    x = total
-    r_true = bounce(current)                 # b - (I - A) x for the partial sum: the next bounce
     krylov = 0
-    best = (float(np.abs(r_true).max()), x)
-    plain = False
+    mode = "plain"                            # plain -> krylov -> (stalled: plain for good)
+    w = np.sqrt(np.maximum(area, 1e-12 * max(float(area.mean()), 1e-300)))[:, None]
+    best = None
     while True:
-        resid = float(np.abs(r_true).max())
-        if resid < best[0]:
-            best = (resid, x)
-        if resid <= tol_abs or applications >= max_bounces:
+        q_max = row_max(q)
+        resid = float(q_max.max()) if q.size else 0.0
+        if mode != "plain" and (best is None or resid < best[0]):
+            best = (resid, x.copy(), q.copy())
+        if resid <= tol_abs or applications + local >= max_bounces:
             break
-        report(resid)
-        if plain:
-            # x <- b + A x: the residual becomes A r, as plain bounces shrink it.
-            x = x + r_true
-            r_true = bounce(r_true)
+        held = few_over(q_max)
+        if held is not None:
+            if local_steps(x, q, held, max_bounces - applications):
+                break
+            best = None                       # the set outgrew local steps: whole bounces again
             continue
-        r = r_true * w
+        report(resid)
+        if mode == "plain" and applications >= PLAIN_BOUNCES and decay < TRAPPED_DECAY and krylov == 0:
+            mode = "krylov"
+        if mode != "krylov":
+            x += q
+            nxt = bounce(q)
+            p0, p1 = _power(q, area), _power(nxt, area)
+            decay = p1 / p0 if p0 > 0 else 0.0
+            q = nxt
+            continue
+        r = q * w
         beta = float(np.linalg.norm(r))
-        m = min(KRYLOV_RESTART, max_bounces - applications)
+        m = min(KRYLOV_RESTART, max_bounces - applications - local)
         if not np.isfinite(beta) or beta == 0.0 or m < 1:
             break
         # Reduction of the weighted residual that would bring the largest change within the
@@ -499,11 +659,13 @@ def sum_bounces(tr: RayTransport, rho_leaf: np.ndarray, reflected_leaf: np.ndarr
         step, k = gmres_cycle(weighted, r, beta, m, goal)
         krylov += k
         x = x + step / w
-        # b - (I - A) x, with b = A r the first bounce: measured, one more application.
-        r_true = b_first - x + bounce(x)
+        # b - (I - A) x, measured: one more application.
+        q = b_first - x + bounce(x)
         # A cycle that does not halve the largest change is stalling on light that hardly
         # decays (reflectance-1 fixtures): plain bounces from here shrink it steadily.
-        plain = float(np.abs(r_true).max()) > 0.5 * resid
-    resid, x = best
-    return IndirectResult(x, applications, resid, time.perf_counter() - t0, krylov_steps=krylov,
-                          converged=resid <= tol_abs, decay=decay)
+        if float(row_max(q).max()) > 0.5 * resid:
+            mode = "stalled"
+    if best is not None and best[0] < float(row_max(q).max()):
+        x, q = best[1], best[2]
+    trapped = mode == "plain" and decay >= TRAPPED_DECAY and float(row_max(q).max()) > tol_abs
+    return result(x, q, krylov, decay, trapped)
