@@ -401,11 +401,11 @@ def _point_groups(x, nrm, leaf, tables, h_out):
 
 
 @njit(cache=True, parallel=True)
-def _rays(x, nrm, g_point, g_local, g_ref, g_m, r0, pverts, pnv, pnormal, ddir, dhalf, seed, pid, far, eps,
+def _rays(x, nrm, g_point, gstart, g_ref, g_m, r0, pverts, pnv, pnormal, ddir, dhalf, seed, pid, far, eps,
           origins, targets, kern):
     """``g_m[g]`` rays for group ``g`` from its point (offset by ``eps`` along the normal) to
     stratified points of its polygon (a rotated golden-ratio lattice, seeded by the point's id
-    ``pid`` and the group's index ``g_local`` among the point's), or in its directional light's
+    ``pid`` and the group's index among the point's, from ``gstart``), or in its directional light's
     cone; ``kern``: each ray's point-to-point kernel weight."""
     for g in prange(g_point.shape[0]):
         m = g_m[g]
@@ -417,8 +417,9 @@ def _rays(x, nrm, g_point, g_local, g_ref, g_m, r0, pverts, pnv, pnormal, ddir, 
         o0 = y[0] + n[0] * eps
         o1 = y[1] + n[1] * eps
         o2 = y[2] + n[2] * eps
-        ja = _hash01(seed, pid[i], 2 * g_local[g] + 1)
-        jb = _hash01(seed, pid[i], 2 * g_local[g] + 2)
+        g_local = g - gstart[i]
+        ja = _hash01(seed, pid[i], 2 * g_local + 1)
+        jb = _hash01(seed, pid[i], 2 * g_local + 2)
         ref = g_ref[g]
         for s in range(m):
             r = r0[g] + s
@@ -625,8 +626,7 @@ def _cast(fg: FinalGather, rays, x, nn, g_point, g_ref, gstart, share, k, pid, f
     targets = np.zeros((nr, 3))
     kern = np.zeros(nr)
     t = fg.tables
-    g_local = np.arange(len(g_point)) - gstart[g_point]
-    _rays(x, nn, g_point, g_local, g_ref, g_m, r0[:-1], t[11], t[12], t[13], t[16], fg.half_angle, seed, pid,
+    _rays(x, nn, g_point, gstart, g_ref, g_m, r0[:-1], t[11], t[12], t[13], t[16], fg.half_angle, seed, pid,
           far, eps, origins, targets, kern)
     stop = portal_blocked(fg.sol.prepared.directional, np.repeat(g_ref, g_m)) if nr else None
     blocked = rays.occluded(origins, targets, stop) if nr else np.zeros(0, dtype=bool)
@@ -675,10 +675,9 @@ def _pooled_visibility(region: np.ndarray, gstart: np.ndarray, g_ref: np.ndarray
     out = np.empty(len(g_ref))
     if len(g_ref) == 0:
         return out
-    has = (sums[:, 1] > 0) & (m > 0)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        own = np.where(has, sums[:, 0] / np.where(has, sums[:, 1], 1.0), 0.0)
-    weight = np.where(has, np.maximum(light, 1e-300), 0.0)       # 0: no ray of its own says anything
+    own = np.empty(len(g_ref))
+    weight = np.empty(len(g_ref))
+    _own_shares(sums, m, light, own, weight)
     keep = np.zeros(len(g_ref), dtype=bool) if keep_own is None else keep_own
     order = np.argsort(region, kind="stable")
     cut = np.concatenate([[0], np.nonzero(np.diff(region[order]))[0] + 1, [len(region)]])
@@ -687,72 +686,105 @@ def _pooled_visibility(region: np.ndarray, gstart: np.ndarray, g_ref: np.ndarray
 
 
 @njit(cache=True, parallel=True)
-def _pool_regions(order, cut, gstart, g_ref, own, weight, m, keep, fallback, out):
-    """_pooled_visibility per neighbourhood: the points ``order[cut[r]:cut[r + 1]]``; ``own``
-    (G,) a group's share, ``weight`` (G,) its weight in the mean (0: it has no share)."""
-    for r in prange(cut.shape[0] - 1):
-        ng = 0
-        for j in range(cut[r], cut[r + 1]):
-            i = order[j]
-            ng += gstart[i + 1] - gstart[i]
-        idx = np.empty(ng, np.int64)
-        refs = np.empty(ng, np.int64)
-        c = 0
+def _own_shares(sums, m, light, own, weight):
+    """Per group its own rays' share of light that got through and its weight in the mean:
+    its unoccluded light, 0 where no ray of its own says anything."""
+    for g in prange(sums.shape[0]):
+        if sums[g, 1] > 0.0 and m[g] > 0:
+            own[g] = sums[g, 0] / sums[g, 1]
+            weight[g] = max(light[g], 1e-300)
+        else:
+            own[g] = 0.0
+            weight[g] = 0.0
+
+
+@njit(cache=True)
+def _pool_chunk(c0, c1, order, cut, gstart, g_ref, ref_lo, own, weight, m, keep, fallback, out, slot,
+                w_sum, h_sum, n_c, spread, q, used):
+    """_pool_regions for the regions c0..c1, with scratch: ``slot`` (refs,) -1, and per slot
+    ``w_sum``, ``h_sum``, ``n_c``, ``spread``, ``q``, ``used`` (the slots' refs). Each ref's
+    sums run over its groups in point order, as a stable sort by ref would give them."""
+    for r in range(c0, c1):
+        n_used = 0
         for j in range(cut[r], cut[r + 1]):
             i = order[j]
             for g in range(gstart[i], gstart[i + 1]):
-                idx[c] = g
-                refs[c] = g_ref[g]
-                c += 1
-        o = np.argsort(refs, kind="mergesort")
-        a = 0
-        while a < ng:
-            b = a
-            while b < ng and refs[o[b]] == refs[o[a]]:
-                b += 1
-            w_sum = 0.0
-            h_sum = 0.0
-            n_c = 0
-            for t in range(a, b):
-                g = idx[o[t]]
+                k = g_ref[g] - ref_lo
+                c = slot[k]
+                if c < 0:
+                    c = n_used
+                    slot[k] = c
+                    used[c] = k
+                    w_sum[c] = 0.0
+                    h_sum[c] = 0.0
+                    n_c[c] = 0
+                    spread[c] = 0.0
+                    q[c] = 0.0
+                    n_used += 1
                 if weight[g] > 0.0:
-                    w_sum += weight[g]
-                    h_sum += weight[g] * own[g]
-                    n_c += 1
-            if w_sum <= 0.0:
-                for t in range(a, b):
-                    g = idx[o[t]]
+                    w_sum[c] += weight[g]
+                    h_sum[c] += weight[g] * own[g]
+                    n_c[c] += 1
+        for j in range(cut[r], cut[r + 1]):
+            i = order[j]
+            for g in range(gstart[i], gstart[i + 1]):
+                c = slot[g_ref[g] - ref_lo]
+                if weight[g] > 0.0:
+                    d = own[g] - h_sum[c] / w_sum[c]
+                    spread[c] += weight[g] * d * d
+                    q[c] += weight[g] / m[g]
+        for j in range(cut[r], cut[r + 1]):
+            i = order[j]
+            for g in range(gstart[i], gstart[i + 1]):
+                c = slot[g_ref[g] - ref_lo]
+                if w_sum[c] <= 0.0:
                     out[g] = fallback[g]
-                a = b
-                continue
-            pooled = h_sum / w_sum
-            spread = 0.0
-            q = 0.0
-            for t in range(a, b):
-                g = idx[o[t]]
-                if weight[g] > 0.0:
-                    d = own[g] - pooled
-                    spread += weight[g] * d * d
-                    q += weight[g] / m[g]
-            spread /= w_sum
-            q /= w_sum
-            p = pooled * (1.0 - pooled)
-            # Where every group had one ray (q = 1) the spread says nothing: pool.
-            tau2 = (spread - p * q) / (1.0 - q) if q < 1.0 else 0.0
-            tau2 = min(max(tau2, 0.0), p)
-            for t in range(a, b):
-                g = idx[o[t]]
+                    continue
+                pooled = h_sum[c] / w_sum[c]
                 if weight[g] <= 0.0:
                     out[g] = pooled
                     continue
                 shrink = 1.0
-                if n_c > 1 and not keep[g]:
+                if n_c[c] > 1 and not keep[g]:
+                    sp = spread[c] / w_sum[c]
+                    qq = q[c] / w_sum[c]
+                    p = pooled * (1.0 - pooled)
+                    # Where every group had one ray (q = 1) the spread says nothing: pool.
+                    tau2 = (sp - p * qq) / (1.0 - qq) if qq < 1.0 else 0.0
+                    tau2 = min(max(tau2, 0.0), p)
                     mt = m[g] * tau2
                     den = mt + p - tau2
                     if den > 0.0:
                         shrink = mt / den
                 out[g] = pooled + shrink * (own[g] - pooled)
-            a = b
+        for c in range(n_used):
+            slot[used[c]] = -1
+
+
+@njit(cache=True, parallel=True)
+def _pool_regions(order, cut, gstart, g_ref, own, weight, m, keep, fallback, out):
+    """_pooled_visibility per neighbourhood: the points ``order[cut[r]:cut[r + 1]]``; ``own``
+    (G,) a group's share, ``weight`` (G,) its weight in the mean (0: it has no share). The
+    groups of one emitter are met through a slot per emitter (scratch per chunk of regions):
+    linear in the groups."""
+    n_regions = cut.shape[0] - 1
+    if g_ref.shape[0] == 0 or n_regions == 0:
+        return
+    ref_lo = g_ref.min()
+    n_refs = g_ref.max() - ref_lo + 1
+    n_chunks = min(n_regions, 16)
+    for t in prange(n_chunks):
+        c0 = t * n_regions // n_chunks
+        c1 = (t + 1) * n_regions // n_chunks
+        slot = np.full(n_refs, -1, np.int64)
+        w_sum = np.empty(n_refs)
+        h_sum = np.empty(n_refs)
+        n_c = np.empty(n_refs, np.int64)
+        spread = np.empty(n_refs)
+        q = np.empty(n_refs)
+        used = np.empty(n_refs, np.int64)
+        _pool_chunk(c0, c1, order, cut, gstart, g_ref, ref_lo, own, weight, m, keep, fallback, out, slot,
+                    w_sum, h_sum, n_c, spread, q, used)
 
 
 def _shadow_rays(fg: FinalGather, rays, x, nn, leaf, g_point, g_ref, g_v, gstart, wl, k, pid, far, eps):
