@@ -157,6 +157,29 @@ def _bounce_into(offsets, hit_leaf, b, inv_k, receivers, rho_r, out):
 
 
 @njit(parallel=True, cache=True)
+def _weighted_residual_apply(offsets, hit_leaf, s, w, inv_k, receivers, rho_r, v, out):
+    """out = (I - A)(s / w) * w in one pass over the rays (GMRES's operator in the weighted
+    space); ``v`` (L,3) scratch for s / w."""
+    for i in prange(s.shape[0]):
+        for ch in range(3):
+            v[i, ch] = s[i, ch] / w[i]
+            out[i, ch] = s[i, ch]
+    for k in prange(offsets.shape[0] - 1):
+        s0 = 0.0
+        s1 = 0.0
+        s2 = 0.0
+        for q in range(offsets[k], offsets[k + 1]):
+            j = hit_leaf[q]
+            s0 += v[j, 0]
+            s1 += v[j, 1]
+            s2 += v[j, 2]
+        i = receivers[k]
+        out[i, 0] -= rho_r[k, 0] * s0 * inv_k * w[i]
+        out[i, 1] -= rho_r[k, 1] * s1 * inv_k * w[i]
+        out[i, 2] -= rho_r[k, 2] * s2 * inv_k * w[i]
+
+
+@njit(parallel=True, cache=True)
 def _row_abs_max(v):
     """(L,) max over each row of |v| (L,3)."""
     out = np.empty(v.shape[0])
@@ -618,7 +641,9 @@ def sum_bounces(tr: RayTransport, rho_leaf: np.ndarray, reflected_leaf: np.ndarr
     decay = 0.0
     krylov = 0
     mode = "plain"                            # plain -> krylov -> (stalled: plain for good)
-    w = np.sqrt(np.maximum(area, 1e-12 * max(float(area.mean()), 1e-300)))[:, None]
+    w_flat = np.sqrt(np.maximum(area, 1e-12 * max(float(area.mean()), 1e-300)))
+    w = w_flat[:, None]
+    scratch = np.empty(shape)
     best = None
     while True:
         q_max = row_max(q)
@@ -653,8 +678,12 @@ def sum_bounces(tr: RayTransport, rho_leaf: np.ndarray, reflected_leaf: np.ndarr
         goal = 0.5 * tol_abs / resid
 
         def weighted(v: np.ndarray) -> np.ndarray:          # (I - A) v in the weighted space
-            v = v / w
-            return (v - bounce(v)) * w
+            nonlocal applications
+            out = np.empty(shape)
+            _weighted_residual_apply(tr.offsets, tr.hit_leaf, np.ascontiguousarray(v), w_flat, inv_k, receivers,
+                                     rho_r, scratch, out)
+            applications += 1
+            return out
 
         step, k = gmres_cycle(weighted, r, beta, m, goal)
         krylov += k
