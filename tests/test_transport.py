@@ -296,7 +296,7 @@ def test_a_trapped_pair_is_summed_alone_while_the_rest_has_converged():
 LEDGE_Y = 1.45
 
 
-def _wall_under_a_lit_ledge():
+def _wall_under_a_lit_ledge(wall_cutout=None):
     """A 2 x 2 m wall (z = 0, facing +z) that a ledge (a two-sided 2 x 1 m plate at y = 1.45)
     meets below the wall's top; a sun straight down lights the ledge's top and nothing else (the
     wall is parallel to it). The wall above the ledge sees the lit top; below it sees only
@@ -305,10 +305,11 @@ def _wall_under_a_lit_ledge():
 
     b = SceneBuilder("<ledge>")
     grey = b.material("grey", (0.5, 0.5, 0.5))
+    card = b.material("card", (0.5, 0.5, 0.5), cutout=wall_cutout) if wall_cutout is not None else grey
     wall = np.array([[-1.0, 0.0, 0.0], [1.0, 0.0, 0.0], [1.0, 2.0, 0.0], [-1.0, 2.0, 0.0]])
     ledge = np.array([[-1.0, LEDGE_Y, 0.0], [-1.0, LEDGE_Y, 1.0], [1.0, LEDGE_Y, 1.0], [1.0, LEDGE_Y, 0.0]])
     quad = np.array([[0, 1, 2], [0, 2, 3]])
-    b.add_mesh("wall", wall, quad, grey)
+    b.add_mesh("wall", wall, quad, card)
     b.add_mesh("ledge", ledge, quad, grey, double_sided=True)
     b.add_directional("sun", (0.0, -1.0, 0.0), (100.0, 100.0, 100.0), np.radians(0.5))
     return b.build()
@@ -331,6 +332,28 @@ def test_a_contact_cutting_a_leaf_is_found():
         crossed = (lo < LEDGE_Y - 1e-6) & (hi > LEDGE_Y + 1e-6)
         assert crossed.any() and (~crossed).any()
         np.testing.assert_array_equal(cut, crossed)     # a leaf whose edge is on the ledge: not cut
+    finally:
+        prepared.close()
+
+
+def test_a_cutout_card_is_never_cut():
+    """A foliage card (an alpha cut-out) that another surface crosses keeps its leaves whole:
+    light passes its holes whatever crosses it."""
+    from texvis_bake.scene import Cutout
+    from texvis_bake.solve.transport import cut_by_contact
+
+    present = np.ones((4, 4), dtype=bool)
+    present[::2, ::2] = False
+    prepared = prepare(_wall_under_a_lit_ledge(Cutout(present, 0.5, "constant", 0.75)))
+    try:
+        h = prepared.hierarchy
+        for _ in range(3):
+            h.subdivide(_leaf_rows(prepared))
+        nd = h.nodes
+        leaf = _leaf_rows(prepared)
+        wall = leaf[np.abs(np.abs(nd.normal[leaf, 2]) - 1.0) < 1e-9]
+        crossed = (nd.lo[wall, 1] < LEDGE_Y - 1e-6) & (nd.hi[wall, 1] > LEDGE_Y + 1e-6)
+        assert crossed.any() and not cut_by_contact(prepared, wall).any()
     finally:
         prepared.close()
 

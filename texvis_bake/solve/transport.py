@@ -412,12 +412,17 @@ def cut_by_contact(prepared, ids: np.ndarray) -> np.ndarray:
     midpoints, ``epsilon_m`` above the leaf's plane, are tested for occlusion; one blocked means
     the leaf holds light of two sides of a surface. A leaf's indirect light is one smooth
     field, so such a leaf carries the light of one side (the plenum over a ceiling lit by the
-    sky) onto the other (the wall below it)."""
+    sky) onto the other (the wall below it). Leaves of alpha cut-outs (foliage cards) are never
+    cut: light passes their holes whatever crosses them, and splitting plants' crossing cards
+    made most of a living room's cut leaves (62 %), each casting rays through the foliage."""
     nd = prepared.hierarchy.nodes
     rays = prepared.rays
     ids = np.asarray(ids, dtype=np.int64)
+    out = np.zeros(len(ids), dtype=bool)
+    solid = ~_cutout_patches(prepared)[nd.patch[ids]]
+    ids = ids[solid]
     if len(ids) == 0:
-        return np.zeros(0, dtype=bool)
+        return out
     v = nd.verts[ids]
     nv = nd.nverts[ids]
     c = nd.centre[ids]
@@ -432,7 +437,19 @@ def cut_by_contact(prepared, ids: np.ndarray) -> np.ndarray:
     ends = c[:, None, :] + CONTACT_REACH * (ends - c[:, None, :]) + lift[:, None, :]
     start = np.repeat(c + lift, 8, axis=0)
     blocked = rays.occluded(start, ends.reshape(-1, 3))
-    return blocked.reshape(-1, 8).any(axis=1)
+    out[solid] = blocked.reshape(-1, 8).any(axis=1)
+    return out
+
+
+def _cutout_patches(prepared) -> np.ndarray:
+    """(p,) bool: patches on triangles of an alpha cut-out material."""
+    pt = prepared.hierarchy.patches
+    tri = prepared.scene.tri_cutout()
+    out = np.zeros(len(pt), dtype=bool)
+    for side in (pt.tri_front, pt.tri_back):
+        p = side[tri]
+        out[p[p >= 0]] = True
+    return out
 
 
 def split_for_indirect(prepared, alpha: float, area_min_m2: float, seed: int,
@@ -453,6 +470,7 @@ def split_for_indirect(prepared, alpha: float, area_min_m2: float, seed: int,
     n = nd.n
     todo = np.nonzero((nd.n_children[:n] == 0) & (nd.kind[:n] == ELEMENT) & (nd.rho_max[:n] > 0))[0]
     contact_min = area_min_m2 / 4.0 ** CONTACT_LEVELS
+    solid_patch = ~_cutout_patches(prepared)
     split_per_round = []
     contact_per_round = []
     probed = 0
@@ -472,7 +490,7 @@ def split_for_indirect(prepared, alpha: float, area_min_m2: float, seed: int,
         width = np.linalg.norm(nd.hi[wide] - nd.lo[wide], axis=1)
         near = wide[width * inv_mean > alpha]          # width > alpha * harmonic mean distance
         cut = todo[cut_by_contact(prepared, todo)]
-        contact_probes += 8 * len(todo)
+        contact_probes += 8 * int(np.count_nonzero(solid_patch[nd.patch[todo]]))
         cut = np.setdiff1d(cut, near, assume_unique=True)
         split = np.concatenate([near, cut])
         split_per_round.append(int(len(near)))
