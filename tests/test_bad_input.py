@@ -128,6 +128,7 @@ def test_bad_input_exit_2_one_line_no_output(tmp_path, capsys, case):
     assert {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in tmp_path.iterdir() if p.is_file()} == before
 
 
+@pytest.mark.slow
 def test_skip_flags_bake_around_unsupported_content(tmp_path):
     src = CASES["unsupported prim"][0](tmp_path)
     assert main(["bake", str(src), "-o", str(tmp_path / "o.glb"), "-q", "--skip-unsupported-prims",

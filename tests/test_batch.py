@@ -140,6 +140,7 @@ def test_a_bad_scene_among_good_ones_exits_2_and_the_others_bake(tmp_path, capsy
     assert not (tmp_path / "baked" / "broken.usda").exists()
 
 
+@pytest.mark.slow
 def test_local_processes_give_the_same_bytes(serial):
     """The same pipeline (the outputs name their source by path: same folder), ``--jobs 2``."""
     pipeline, first = serial
@@ -148,6 +149,7 @@ def test_local_processes_give_the_same_bytes(serial):
     assert _outputs(pipeline.parent / "baked") == first
 
 
+@pytest.mark.slow
 def test_dask_cluster_gives_the_same_bytes_and_survives_a_killed_worker(serial, dask_client):
     pipeline, first = serial
     root = pipeline.parent

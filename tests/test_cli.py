@@ -67,6 +67,7 @@ def test_report(baked):
     assert r["parameters"]["resolved"]["eps_max_w_m2"] > 0
 
 
+@pytest.mark.slow
 def test_existing_output_is_not_replaced_without_overwrite(baked, tmp_path):
     scene, _, out, _ = baked
     target = tmp_path / "x.usda"
@@ -115,6 +116,7 @@ def test_pipeline_file_bakes(tmp_path):
     assert (tmp_path / "o.usda").exists()
 
 
+@pytest.mark.slow
 def test_pipeline_file_with_several_jobs_runs_them_all(tmp_path):
     p = tmp_path / "jobs.toml"
     scene = SAMPLES / "occluder_floor.usda"

@@ -50,6 +50,7 @@ def _visibility(y, weighted, m=400, blockers=((0.05, 0.0, B, ZB),)):
     return np.array(out), np.array(parts)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("weighted", [False, True])
 def test_planar_parallel_mask_matches_visibility(weighted):
     frame = make_frame(SOURCE, RECV, 4)
@@ -63,6 +64,7 @@ def test_planar_parallel_mask_matches_visibility(weighted):
     assert times.ffts == (3 if not weighted else 7)  # kernels once + forward/inverse per blocker
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("weighted", [False, True])
 def test_planar_parallel_mask_is_exact_beside_the_source(weighted):
     # A receiver reaching far beside the light (a floor under a ceiling panel): the main
@@ -112,6 +114,7 @@ def test_receiver_reaching_far_beside_the_light_is_refused_as_oblique():
     assert all(lk.recv != floor_root for lk in sol.textures.links)
 
 
+@pytest.mark.slow
 def test_sub_blockers_share_the_source_transform():
     """Two blockers at different altitudes, each with its own plane: exact where at most one of
     them occludes (the product of visibilities is exact there)."""
@@ -355,6 +358,7 @@ def test_lower_e_max_gives_more_sub_blockers_and_lower_error():
     assert e_fine < 0.8 * e_coarse, (e_fine, e_coarse)
 
 
+@pytest.mark.slow
 def test_no_convolution_switch_and_report(samples_dir, tmp_path):
     import json
 
@@ -481,6 +485,7 @@ def test_lit_wall_with_a_shadow_is_a_textured_source():
     assert np.all(np.isfinite(sol.evaluate(tri, np.full((len(tri), 3), 1 / 3))))
 
 
+@pytest.mark.slow
 def test_sphere_light_is_a_cluster_source(samples_dir, tmp_path):
     """A SphereLight is a cluster of emitting triangles: it is drawn whole as the source of
     convolution links, and the penumbra beats plain HR's."""

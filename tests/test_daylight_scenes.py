@@ -4,11 +4,13 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 
 from texvis_bake.bench.daylight import write_daylight_scenes
 from texvis_bake.io import read_scene
 
 
+@pytest.mark.slow
 def test_daylight_scenes_are_what_the_benchmark_says_and_the_same_every_time(tmp_path):
     a = write_daylight_scenes(tmp_path / "a")
     b = write_daylight_scenes(tmp_path / "b")

@@ -4,6 +4,9 @@ import pytest
 
 from texvis_bake.evaluate.edges import BAND_EDGES, distance_bands, edge_distance
 
+# Every test here bakes a scene (module fixtures of 8-18 s): the full suite only.
+pytestmark = pytest.mark.slow
+
 
 def _normals(tri):
     n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])

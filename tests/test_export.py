@@ -112,6 +112,7 @@ def test_previews_of_all_outputs_agree(textured, tmp_path):
         assert np.abs(img - ref).mean() < 0.01, suffix
 
 
+@pytest.mark.slow
 def test_unlit_gltf_preview_matches_lightmapped(samples_dir, tmp_path):
     from texvis_bake.io.images import read_image
 
@@ -164,6 +165,7 @@ def cornell_outputs(samples_dir, tmp_path_factory):
     return outs
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("suffix", [".usdc", ".glb"])
 def test_golden_cornell_preview(cornell_outputs, golden, tmp_path, suffix):
     """The default bake of the Cornell sample, previewed from its camera, against the reference

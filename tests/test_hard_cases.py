@@ -289,6 +289,7 @@ def test_lamp_facing_the_ceiling_close_below_keeps_its_light_in_the_gap():
                           "whole room), while the display white - estimated by Monte Carlo, from the true, tiny "
                           "light level - makes eps_max so small that the whole room is refined to area_min "
                           "(1 mm: 17 s at draft; 0.1 mm: past the limits, which stop it with a clear error)")
+@pytest.mark.slow
 def test_flush_mounted_lamp_under_the_ceiling_through_links():
     prepared = prepare(_lamp_facing_ceiling(1e-4))
     try:

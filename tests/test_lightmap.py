@@ -227,6 +227,7 @@ def test_thin_objects_get_their_minimum_of_texels_within_the_budget():
     assert small.charts["under_sampled_objects"] == 1 and small.charts["under_sampled"][0]["object"] == "rod"
 
 
+@pytest.mark.slow
 def test_xatlas_call_that_hangs_is_run_again_then_refused(tmp_path, monkeypatch):
     """A worker that does not answer within its time limit is killed and the call run once more;
     two in a row raise BakeError (a hung xatlas must not hang the bake)."""
@@ -255,6 +256,7 @@ def test_xatlas_call_that_hangs_is_run_again_then_refused(tmp_path, monkeypatch)
         xatlas_jobs.XatlasWorkers(1).charts([box])
 
 
+@pytest.mark.slow
 def test_idle_xatlas_worker_is_killed_before_its_time_limit(monkeypatch):
     """xatlas has been seen to stop idle inside Atlas.generate: a worker that uses no CPU for
     IDLE_SECONDS is taken as hung at once, not at its (long) time limit; a busy one is not."""

@@ -204,6 +204,7 @@ def test_emissive_mesh(tmp_path, how):
     assert e == pytest.approx(L * 4 * _rect_corner(0.3, 0.2, H), rel=0.02)
 
 
+@pytest.mark.slow
 def test_camera_outside_a_room_sees_in_through_its_walls(tmp_path, samples_dir):
     """The office sample's camera stands outside the room: Mitsuba, like the preview, culls the
     single-sided wall in front of it and sees the lit room."""

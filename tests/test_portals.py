@@ -73,6 +73,7 @@ def _exact(x):
     return math.pi * f[:, None] * L_SKY
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("portal", [False, True])
 def test_skylight_under_a_constant_sky_gives_the_exact_irradiance(portal):
     """Through a portal the sky reaches the floor once and as it should: pi L F (F the point's

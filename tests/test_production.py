@@ -79,6 +79,7 @@ def _clutter_with_reference():
     return scene, tri, bary, ref
 
 
+@pytest.mark.slow
 def test_dense_clutter_in_a_white_room_converges_and_matches_the_reference_better(monkeypatch):
     """Links between touching clusters have point-sampled form factors that sum past 1 at some
     receivers (here up to 4; in the bathroom up to 900, where the iteration diverged). With the
@@ -110,12 +111,14 @@ def test_dense_clutter_in_a_white_room_converges_and_matches_the_reference_bette
                    "(0.65 against 0.27) and their tops 0.8x (0.57 against 0.70): their direct light comes "
                    "through links to clusters too small to open, pushed to the members by orientation alone; "
                    "the room around them is within 0.2 % (0.595 against 0.596)")
+@pytest.mark.slow
 def test_dense_clutter_with_ray_transport_matches_the_reference():
     scene, tri, bary, ref = _clutter_with_reference()
     ours = _solve(scene, quality="draft", indirect="rays").evaluate(tri, bary)[:, 1]
     assert 0.9 < ours.mean() / ref.mean() < 1.1, ours.mean() / ref.mean()
 
 
+@pytest.mark.slow
 def test_dense_clutter_direct_light_through_the_final_gather_matches_the_reference():
     """The same balls' direct light as the lightmap reads it: gathered at each point (its own
     normal, its own shadow rays) from the links of its cluster instead of pushed down by

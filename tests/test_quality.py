@@ -10,6 +10,9 @@ from texvis_bake.cli import main
 from texvis_bake.config import SolverConfig, quality_factor, quality_level
 from texvis_bake.errors import ConfigError
 
+# Every test here bakes a scene (module fixtures of 8-18 s): the full suite only.
+pytestmark = pytest.mark.slow
+
 
 def test_quality_presets_and_numbers():
     assert [quality_level(q) for q in ("draft", "low", "medium", "high", "ultra")] == [0, 1, 2, 3, 4]

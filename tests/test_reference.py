@@ -67,6 +67,7 @@ def cornell():
     return scene, prepared, solution
 
 
+@pytest.mark.slow
 def test_cornell_walls_match_reference(cornell):
     """Each wall's and block's mean radiosity within 5 % of unbiased Monte Carlo."""
     scene, prepared, solution = cornell

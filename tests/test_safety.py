@@ -18,6 +18,7 @@ def _digest(d):
     return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(d.iterdir()) if p.is_file()}
 
 
+@pytest.mark.slow
 def test_same_input_same_bytes_with_one_and_two_threads(samples_dir, tmp_path):
     """Outputs (USD, glTF, EXR, PNG) are byte-identical across runs and thread counts."""
     runs = {}
@@ -52,6 +53,7 @@ def test_memory_prediction_bounds_the_link_count():
         b.check("refining links", links=100_000_000, elements=1_000_000)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_interrupted_bake_leaves_no_output(samples_dir, tmp_path, sig):
     env = dict(os.environ)

@@ -157,6 +157,7 @@ def test_domelight_with_a_missing_texture_is_a_read_error_naming_prim_and_file(t
     assert "/world/sky" in msg and "no_such_sky.exr" in msg
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("sample, paths", [("window_room.usda", 64), ("window_room_sky.usda", 128)])
 def test_window_room_sample_matches_the_reference_per_surface(sample, paths):
     """Sky through a window: the mean luminance of the floor, the walls, the window's reveal

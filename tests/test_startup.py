@@ -7,6 +7,8 @@ import subprocess
 import sys
 import time
 
+import pytest
+
 IMPORT_ALL = """
 import importlib, pkgutil, texvis_bake
 for m in pkgutil.walk_packages(texvis_bake.__path__, "texvis_bake."):
@@ -62,6 +64,7 @@ for line in new:
 """
 
 
+@pytest.mark.slow
 def test_warmup_compiles_every_kernel_a_bake_needs(samples_dir, tmp_path):
     """After ``warm_up`` (the generated room) a bake of the Cornell sample, with its convolution
     links, ray transport and final gather, needs no kernel signature the warm-up did not make."""
