@@ -43,8 +43,10 @@ from ..solve.links import VIS_DEFERRED, VIS_FULL, VIS_PARTIAL, portal_blocked
 
 # A cluster emitter with more emitting patches than this keeps the solver's smooth value.
 MAX_CLUSTER_POLYGONS = 16
-# Points per chunk (each chunk's rays are cast together: ~50 B per ray).
-CHUNK_POINTS = 65_536
+# Points per chunk (each chunk's rays are cast together: ~50 B per ray). A chunk's groups hold
+# about 190 B each while it is gathered (a living room's texels see ~126 each: 32k points take
+# ~0.8 GB: its peak 2.4 GiB, 3.5 GiB with 65k points); pooling neighbourhoods stay within a chunk.
+CHUNK_POINTS = 32_768
 # Parts of distinct emitting patches one point merges (more: gathered part by part).
 MERGED_PATCHES = 64
 
