@@ -315,21 +315,27 @@ def _wall_under_a_lit_ledge(wall_cutout=None):
     return b.build()
 
 
+def _wall_leaves_the_ledge_crosses(prepared):
+    """The wall's leaves after three subdivisions (either side) and which of them the ledge
+    crosses."""
+    h = prepared.hierarchy
+    for _ in range(3):
+        h.subdivide(_leaf_rows(prepared))
+    nd = h.nodes
+    leaf = _leaf_rows(prepared)
+    wall = leaf[np.abs(np.abs(nd.normal[leaf, 2]) - 1.0) < 1e-9]
+    crossed = (nd.lo[wall, 1] < LEDGE_Y - 1e-6) & (nd.hi[wall, 1] > LEDGE_Y + 1e-6)
+    return wall, crossed
+
+
 def test_a_contact_cutting_a_leaf_is_found():
     """cut_by_contact: the wall's leaves that the ledge crosses, and only those."""
     from texvis_bake.solve.transport import cut_by_contact
 
     prepared = prepare(_wall_under_a_lit_ledge())
     try:
-        h = prepared.hierarchy
-        for _ in range(3):
-            h.subdivide(_leaf_rows(prepared))
-        nd = h.nodes
-        leaf = _leaf_rows(prepared)
-        wall = leaf[np.abs(nd.normal[leaf, 2] - 1.0) < 1e-9]
+        wall, crossed = _wall_leaves_the_ledge_crosses(prepared)
         cut = cut_by_contact(prepared, wall)
-        lo, hi = nd.lo[wall, 1], nd.hi[wall, 1]
-        crossed = (lo < LEDGE_Y - 1e-6) & (hi > LEDGE_Y + 1e-6)
         assert crossed.any() and (~crossed).any()
         np.testing.assert_array_equal(cut, crossed)     # a leaf whose edge is on the ledge: not cut
     finally:
@@ -346,13 +352,7 @@ def test_a_cutout_card_is_never_cut():
     present[::2, ::2] = False
     prepared = prepare(_wall_under_a_lit_ledge(Cutout(present, 0.5, "constant", 0.75)))
     try:
-        h = prepared.hierarchy
-        for _ in range(3):
-            h.subdivide(_leaf_rows(prepared))
-        nd = h.nodes
-        leaf = _leaf_rows(prepared)
-        wall = leaf[np.abs(np.abs(nd.normal[leaf, 2]) - 1.0) < 1e-9]
-        crossed = (nd.lo[wall, 1] < LEDGE_Y - 1e-6) & (nd.hi[wall, 1] > LEDGE_Y + 1e-6)
+        wall, crossed = _wall_leaves_the_ledge_crosses(prepared)
         assert crossed.any() and not cut_by_contact(prepared, wall).any()
     finally:
         prepared.close()

@@ -99,19 +99,26 @@ class RayTransport:
         return float((rel * area_receiver[lit]).sum() / area_receiver[lit].sum())
 
 
+@njit(cache=True, inline="always")
+def _hit_sums(offsets, hit_leaf, b, k):
+    """Sums over receiver k's rays of ``b`` (L,3) at the leaf each landed on."""
+    s0 = 0.0
+    s1 = 0.0
+    s2 = 0.0
+    for q in range(offsets[k], offsets[k + 1]):
+        j = hit_leaf[q]
+        s0 += b[j, 0]
+        s1 += b[j, 1]
+        s2 += b[j, 2]
+    return s0, s1, s2
+
+
 @njit(parallel=True, cache=True)
 def _gather(offsets, hit_leaf, b, inv_k):
     r = offsets.shape[0] - 1
     out = np.zeros((r, 3))
     for k in prange(r):
-        s0 = 0.0
-        s1 = 0.0
-        s2 = 0.0
-        for q in range(offsets[k], offsets[k + 1]):
-            j = hit_leaf[q]
-            s0 += b[j, 0]
-            s1 += b[j, 1]
-            s2 += b[j, 2]
+        s0, s1, s2 = _hit_sums(offsets, hit_leaf, b, k)
         out[k, 0] = s0 * inv_k
         out[k, 1] = s1 * inv_k
         out[k, 2] = s2 * inv_k
@@ -124,14 +131,7 @@ def _gather_rows(offsets, hit_leaf, b, inv_k, rows):
     out = np.zeros((rows.shape[0], 3))
     for i in prange(rows.shape[0]):
         k = rows[i]
-        s0 = 0.0
-        s1 = 0.0
-        s2 = 0.0
-        for q in range(offsets[k], offsets[k + 1]):
-            j = hit_leaf[q]
-            s0 += b[j, 0]
-            s1 += b[j, 1]
-            s2 += b[j, 2]
+        s0, s1, s2 = _hit_sums(offsets, hit_leaf, b, k)
         out[i, 0] = s0 * inv_k
         out[i, 1] = s1 * inv_k
         out[i, 2] = s2 * inv_k
@@ -142,14 +142,7 @@ def _gather_rows(offsets, hit_leaf, b, inv_k, rows):
 def _bounce_into(offsets, hit_leaf, b, inv_k, receivers, rho_r, out):
     """out[receivers[k]] = rho_r[k] * _gather(...)[k]: one application of A, in place."""
     for k in prange(offsets.shape[0] - 1):
-        s0 = 0.0
-        s1 = 0.0
-        s2 = 0.0
-        for q in range(offsets[k], offsets[k + 1]):
-            j = hit_leaf[q]
-            s0 += b[j, 0]
-            s1 += b[j, 1]
-            s2 += b[j, 2]
+        s0, s1, s2 = _hit_sums(offsets, hit_leaf, b, k)
         i = receivers[k]
         out[i, 0] = rho_r[k, 0] * s0 * inv_k
         out[i, 1] = rho_r[k, 1] * s1 * inv_k
@@ -165,14 +158,7 @@ def _weighted_residual_apply(offsets, hit_leaf, s, w, inv_k, receivers, rho_r, v
             v[i, ch] = s[i, ch] / w[i]
             out[i, ch] = s[i, ch]
     for k in prange(offsets.shape[0] - 1):
-        s0 = 0.0
-        s1 = 0.0
-        s2 = 0.0
-        for q in range(offsets[k], offsets[k + 1]):
-            j = hit_leaf[q]
-            s0 += v[j, 0]
-            s1 += v[j, 1]
-            s2 += v[j, 2]
+        s0, s1, s2 = _hit_sums(offsets, hit_leaf, v, k)
         i = receivers[k]
         out[i, 0] -= rho_r[k, 0] * s0 * inv_k * w[i]
         out[i, 1] -= rho_r[k, 1] * s1 * inv_k * w[i]
@@ -608,10 +594,9 @@ def sum_bounces(tr: RayTransport, rho_leaf: np.ndarray, reflected_leaf: np.ndarr
     def few_over(q_max: np.ndarray):
         """The leaf rows over the tolerance and the receivers whose rays land on them, if
         those rays are few enough for local steps; else None."""
-        n_over = int(np.count_nonzero(q_max > tol_abs))
-        if n_over == 0 or n_over > LOCAL_RAY_SHARE * len(q_max):
-            return None
         held = np.nonzero(q_max > tol_abs)[0]
+        if len(held) == 0 or len(held) > LOCAL_RAY_SHARE * len(q_max):
+            return None
         rows = tr.receivers_hitting(held)
         return (held, rows) if ray_counts[rows].sum() <= local_rays_max else None
 
