@@ -558,6 +558,8 @@ def sum_bounces(tr: RayTransport, rho_leaf: np.ndarray, reflected_leaf: np.ndarr
     each application; the fraction is how far the residual has fallen on a log scale toward
     ``tol_abs``."""
     t0 = time.perf_counter()
+    if len(reflected_leaf) == 0:
+        return IndirectResult(np.zeros(reflected_leaf.shape), 0, 0.0, 0.0)
     rho_r = np.ascontiguousarray(rho_leaf[tr.receivers], dtype=np.float64)
     receivers = np.ascontiguousarray(tr.receivers, dtype=np.int64)
     shape = reflected_leaf.shape
@@ -587,9 +589,6 @@ def sum_bounces(tr: RayTransport, rho_leaf: np.ndarray, reflected_leaf: np.ndarr
             span = math.log(first_resid / tol_abs) if first_resid > tol_abs > 0 else 0.0
             progress(applications + local,
                      math.log(first_resid / resid) / span if span > 0 and resid > 0 else 0.0)
-
-    def row_max(q: np.ndarray) -> np.ndarray:
-        return _row_abs_max(q) if q.size else np.zeros(len(q))
 
     def few_over(q_max: np.ndarray):
         """The leaf rows over the tolerance and the receivers whose rays land on them, if
@@ -630,8 +629,8 @@ def sum_bounces(tr: RayTransport, rho_leaf: np.ndarray, reflected_leaf: np.ndarr
 
     def result(x: np.ndarray, q: np.ndarray, krylov: int, decay: float, trapped: bool) -> IndirectResult:
         # The residual's own bounce is added: x + q = b + A x is one plain step further.
-        q_max = row_max(q)
-        resid = float(q_max.max()) if q.size else 0.0
+        q_max = _row_abs_max(q)
+        resid = float(q_max.max())
         over = q_max > tol_abs
         return IndirectResult(x + q, applications, resid, time.perf_counter() - t0, krylov_steps=krylov,
                               converged=resid <= tol_abs, trapped=trapped or (local > 0 and bool(over.any())),
@@ -649,8 +648,8 @@ def sum_bounces(tr: RayTransport, rho_leaf: np.ndarray, reflected_leaf: np.ndarr
     scratch = np.empty(shape)
     best = None
     while True:
-        q_max = row_max(q)
-        resid = float(q_max.max()) if q.size else 0.0
+        q_max = _row_abs_max(q)
+        resid = float(q_max.max())
         if mode != "plain" and (best is None or resid < best[0]):
             best = (resid, x.copy(), q.copy())
         if resid <= tol_abs or applications + local >= max_bounces:
@@ -662,7 +661,7 @@ def sum_bounces(tr: RayTransport, rho_leaf: np.ndarray, reflected_leaf: np.ndarr
             best = None                       # the set outgrew local steps: whole bounces again
             continue
         report(resid)
-        if mode == "plain" and applications >= PLAIN_BOUNCES and decay < TRAPPED_DECAY and krylov == 0:
+        if mode == "plain" and applications >= PLAIN_BOUNCES and decay < TRAPPED_DECAY:
             mode = "krylov"
         if mode != "krylov":
             x += q
@@ -695,9 +694,9 @@ def sum_bounces(tr: RayTransport, rho_leaf: np.ndarray, reflected_leaf: np.ndarr
         q = b_first - x + bounce(x)
         # A cycle that does not halve the largest change is stalling on light that hardly
         # decays (reflectance-1 fixtures): plain bounces from here shrink it steadily.
-        if float(row_max(q).max()) > 0.5 * resid:
+        if float(_row_abs_max(q).max()) > 0.5 * resid:
             mode = "stalled"
-    if best is not None and best[0] < float(row_max(q).max()):
+    if best is not None and best[0] < float(_row_abs_max(q).max()):
         x, q = best[1], best[2]
-    trapped = mode == "plain" and decay >= TRAPPED_DECAY and float(row_max(q).max()) > tol_abs
+    trapped = mode == "plain" and decay >= TRAPPED_DECAY and float(_row_abs_max(q).max()) > tol_abs
     return result(x, q, krylov, decay, trapped)
